@@ -1,0 +1,46 @@
+//! Command-line interface: argument parsing, logging set-up and dispatch.
+//! Each subcommand lives in its own file and only glues library calls
+//! together; anything reusable belongs in a library module.
+
+mod plan;
+
+use clap::{ArgAction, Parser, Subcommand};
+use tracing_subscriber::EnvFilter;
+
+/// twinspect: drone-based structural inspection with digital twins.
+#[derive(Debug, Parser)]
+#[command(name = "twinspect", version, about, long_about = None, propagate_version = true)]
+pub struct Cli {
+    /// More log output (-v debug, -vv trace). RUST_LOG overrides.
+    #[arg(short, long, action = ArgAction::Count, global = true)]
+    verbose: u8,
+    /// Only errors in the log.
+    #[arg(short, long, global = true, conflicts_with = "verbose")]
+    quiet: bool,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Plan an orbit inspection from a mission spec and write ground-station exports, coverage and a figure.
+    Plan(plan::PlanArgs),
+}
+
+impl Cli {
+    /// Sets up logging and runs the chosen subcommand.
+    pub fn run(self) -> anyhow::Result<()> {
+        let level = match (self.quiet, self.verbose) {
+            (true, _) => "error",
+            (false, 0) => "info",
+            (false, 1) => "debug",
+            (false, _) => "trace",
+        };
+        let filter =
+            EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new(format!("twinspect={level},warn")));
+        tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_target(false).init();
+        match self.command {
+            Command::Plan(args) => plan::run(&args),
+        }
+    }
+}

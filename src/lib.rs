@@ -1,0 +1,26 @@
+//! twinspect: drone-based structural inspection with digital twins.
+//!
+//! # Layout
+//!
+//! The crate is layered; a lower layer never imports a higher one, and the
+//! bottom layer is pure (no files, sockets or clocks) so the logic that
+//! matters most is tested without I/O.
+//!
+//! * **L0 pure**
+//!   * [`geo`] — WGS84 ⇄ ECEF ⇄ local ENU, headings and camera axes:
+//!     the frame conventions, defined once.
+//!   * [`camera`] — pinhole intrinsics, field of view, GSD, footprints,
+//!     projection.
+//!   * [`mission`] — the mission spec, the orbit planner, safety checks,
+//!     energy and sorties, coverage analysis, the QGroundControl baseline
+//!     and the ground-station exports (rendered to bytes).
+//! * **L2 drivers**
+//!   * [`fs_atomic`] — crash-safe file writes (temporary file + rename).
+//! * **L3 wiring**
+//!   * [`cli`] — argument parsing and start-up only.
+
+pub mod camera;
+pub mod cli;
+pub mod fs_atomic;
+pub mod geo;
+pub mod mission;

@@ -1,0 +1,208 @@
+//! MAVLink mission items for one sortie, in the dialect each autopilot
+//! accepts. Items are plain data (command id, frame, seven parameters) so
+//! this layer needs no MAVLink library; the link layer turns them into
+//! MISSION_ITEM_INT messages and the exporters into `.plan` and `.waypoints`.
+//!
+//! PX4 (checked against `mavlink_mission.cpp` and the navigator):
+//! * NAV_WAYPOINT param 4 is the heading; PX4 waits at the waypoint until the
+//!   heading is within MIS_YAW_ERR, so every capture waypoint carries yaw.
+//!   Param 2 (acceptance radius) is honoured for multicopters.
+//! * Captures are IMAGE_START_CAPTURE (single shot, sequence number = capture
+//!   index + 1); gimbal pitch is DO_GIMBAL_MANAGER_PITCHYAW; speed is
+//!   DO_CHANGE_SPEED. Non-position items use MAV_FRAME_MISSION.
+//! * Never emitted for PX4: CONDITION_YAW, NAV_LOITER_TURNS, DO_ORBIT and
+//!   terrain frames, which PX4 rejects with MAV_MISSION_UNSUPPORTED(_FRAME).
+//!
+//! ArduPilot (ArduCopter, AP_Mission):
+//! * NAV_WAYPOINT yaw is ignored, so heading is CONDITION_YAW. Do and
+//!   condition commands run when the *preceding* navigation command
+//!   completes, so the yaw for waypoint k is placed before it (it turns on
+//!   the leg toward k) and the shot for k is placed after it.
+//! * Shots are DO_DIGICAM_CONTROL (param 5 = 1), gimbal is DO_MOUNT_CONTROL
+//!   in MAVLink-targeting mode; ArduPilot rejects NaN outside param 4, so
+//!   unused parameters are 0.
+//! * Sequence 0 of an ArduPilot mission is home; it is not in this list (the
+//!   `.plan` keeps it as plannedHomePosition, the `.waypoints` export and the
+//!   uploader add it).
+
+use serde::Serialize;
+
+use crate::geo::LocalFrame;
+use crate::mission::energy::Sortie;
+use crate::mission::path::WaypointKind;
+use crate::mission::planner::MissionPlan;
+use crate::mission::spec::{Autopilot, EndAction};
+
+/// MAV_CMD values used by the planner (common.xml).
+pub mod cmd {
+    /// MAV_CMD_NAV_WAYPOINT.
+    pub const NAV_WAYPOINT: u16 = 16;
+    /// MAV_CMD_NAV_LOITER_TURNS (never emitted; PX4 rejects it).
+    pub const NAV_LOITER_TURNS: u16 = 18;
+    /// MAV_CMD_NAV_RETURN_TO_LAUNCH.
+    pub const NAV_RETURN_TO_LAUNCH: u16 = 20;
+    /// MAV_CMD_NAV_LAND.
+    pub const NAV_LAND: u16 = 21;
+    /// MAV_CMD_NAV_TAKEOFF.
+    pub const NAV_TAKEOFF: u16 = 22;
+    /// MAV_CMD_DO_ORBIT (never emitted; PX4 rejects it in missions).
+    pub const DO_ORBIT: u16 = 34;
+    /// MAV_CMD_CONDITION_YAW.
+    pub const CONDITION_YAW: u16 = 115;
+    /// MAV_CMD_DO_CHANGE_SPEED.
+    pub const DO_CHANGE_SPEED: u16 = 178;
+    /// MAV_CMD_DO_DIGICAM_CONTROL.
+    pub const DO_DIGICAM_CONTROL: u16 = 203;
+    /// MAV_CMD_DO_MOUNT_CONTROL.
+    pub const DO_MOUNT_CONTROL: u16 = 205;
+    /// MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW.
+    pub const DO_GIMBAL_MANAGER_PITCHYAW: u16 = 1000;
+    /// MAV_CMD_IMAGE_START_CAPTURE.
+    pub const IMAGE_START_CAPTURE: u16 = 2000;
+}
+
+/// MAV_FRAME values used by the planner.
+pub mod frame {
+    /// MAV_FRAME_GLOBAL: altitude above mean sea level.
+    pub const GLOBAL: u8 = 0;
+    /// MAV_FRAME_MISSION: the item has no position.
+    pub const MISSION: u8 = 2;
+    /// MAV_FRAME_GLOBAL_RELATIVE_ALT: altitude above home.
+    pub const GLOBAL_RELATIVE_ALT: u8 = 3;
+}
+
+/// MAV_MOUNT_MODE_MAVLINK_TARGETING.
+const MOUNT_MODE_MAVLINK_TARGETING: f64 = 2.0;
+
+/// One mission item as MAVLink carries it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct MissionItem {
+    /// MAV_CMD.
+    pub command: u16,
+    /// MAV_FRAME.
+    pub frame: u8,
+    /// Params 1–7; for positional items 5–7 are latitude (deg), longitude
+    /// (deg) and altitude (m, relative to home). NaN means "unset".
+    pub params: [f64; 7],
+    /// Continue to the next item when done.
+    pub autocontinue: bool,
+}
+
+impl MissionItem {
+    fn mission(command: u16, params: [f64; 7]) -> Self {
+        MissionItem { command, frame: frame::MISSION, params, autocontinue: true }
+    }
+
+    fn positional(command: u16, p: [f64; 4], lat_deg: f64, lon_deg: f64, alt_m: f64) -> Self {
+        MissionItem {
+            command,
+            frame: frame::GLOBAL_RELATIVE_ALT,
+            params: [p[0], p[1], p[2], p[3], lat_deg, lon_deg, alt_m],
+            autocontinue: true,
+        }
+    }
+
+    /// Whether params 5 and 6 hold a latitude and longitude.
+    pub fn has_position(&self) -> bool {
+        matches!(self.frame, frame::GLOBAL | frame::GLOBAL_RELATIVE_ALT)
+    }
+}
+
+/// The mission items of one sortie for the plan's autopilot.
+pub fn mission_items(plan: &MissionPlan, sortie: &Sortie) -> Vec<MissionItem> {
+    let frame = LocalFrame::new(plan.spec.origin);
+    let autopilot = plan.spec.autopilot;
+    let unset = match autopilot {
+        Autopilot::Px4 => f64::NAN,
+        Autopilot::Ardupilot => 0.0,
+    };
+    let home_z = plan.home_enu_m[2];
+    let mut items = Vec::new();
+    let mut speed_m_s = plan.spec.cruise_speed_m_s;
+    let mut pitch_deg: Option<f64> = None;
+    let waypoints = &sortie.waypoints;
+    // The takeoff item flies the vertical climb at the launch point, so it
+    // stands for the first two waypoints.
+    let climb = waypoints.get(1).map(|w| w.position_enu_m[2] - home_z).unwrap_or(0.0);
+    let home = frame.geodetic_from_enu(&waypoints[0].position());
+    items.push(MissionItem::positional(cmd::NAV_TAKEOFF, [0.0, 0.0, 0.0, unset], home.lat_deg, home.lon_deg, climb));
+    for waypoint in waypoints.iter().skip(2) {
+        let g = frame.geodetic_from_enu(&waypoint.position());
+        let relative_alt_m = waypoint.position_enu_m[2] - home_z;
+        if waypoint.kind == WaypointKind::Land {
+            items.push(match plan.spec.end_action {
+                EndAction::Land => {
+                    MissionItem::positional(cmd::NAV_LAND, [0.0, 0.0, 0.0, unset], g.lat_deg, g.lon_deg, 0.0)
+                }
+                EndAction::Rtl => MissionItem::mission(cmd::NAV_RETURN_TO_LAUNCH, [0.0; 7]),
+            });
+            continue;
+        }
+        if (waypoint.speed_m_s - speed_m_s).abs() > 1e-3 {
+            speed_m_s = waypoint.speed_m_s;
+            // Speed type 1 = ground speed; throttle -1 = no change.
+            items.push(MissionItem::mission(cmd::DO_CHANGE_SPEED, [1.0, speed_m_s, -1.0, 0.0, 0.0, 0.0, 0.0]));
+        }
+        if let Some(pitch) = waypoint.gimbal_pitch_deg
+            && pitch_deg != Some(pitch)
+        {
+            pitch_deg = Some(pitch);
+            items.push(match autopilot {
+                // Pitch, yaw 0 relative to the vehicle (follow mode, flags 0), rates unset, all gimbals.
+                Autopilot::Px4 => MissionItem::mission(
+                    cmd::DO_GIMBAL_MANAGER_PITCHYAW,
+                    [pitch, 0.0, f64::NAN, f64::NAN, 0.0, 0.0, 0.0],
+                ),
+                Autopilot::Ardupilot => MissionItem::mission(
+                    cmd::DO_MOUNT_CONTROL,
+                    [pitch, 0.0, 0.0, 0.0, 0.0, 0.0, MOUNT_MODE_MAVLINK_TARGETING],
+                ),
+            });
+        }
+        let capture = match waypoint.kind {
+            WaypointKind::Capture { capture_index } => Some(capture_index),
+            _ => None,
+        };
+        let acceptance_m = match capture {
+            Some(i) => (plan.rings[plan.captures[i].ring_id].spacing_m / 4.0).clamp(0.3, 1.0),
+            None => 1.0,
+        };
+        match autopilot {
+            Autopilot::Px4 => {
+                let yaw = waypoint.yaw_deg.unwrap_or(f64::NAN);
+                items.push(MissionItem::positional(
+                    cmd::NAV_WAYPOINT,
+                    [0.0, acceptance_m, 0.0, yaw],
+                    g.lat_deg,
+                    g.lon_deg,
+                    relative_alt_m,
+                ));
+                if let Some(i) = capture {
+                    // Camera 0 = all, interval 0, one image, sequence number.
+                    items.push(MissionItem::mission(
+                        cmd::IMAGE_START_CAPTURE,
+                        [0.0, 0.0, 1.0, (i + 1) as f64, f64::NAN, f64::NAN, f64::NAN],
+                    ));
+                }
+            }
+            Autopilot::Ardupilot => {
+                if let Some(yaw) = waypoint.yaw_deg {
+                    // Angle, default rate, shortest way, absolute heading.
+                    items.push(MissionItem::mission(cmd::CONDITION_YAW, [yaw, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]));
+                }
+                items.push(MissionItem::positional(
+                    cmd::NAV_WAYPOINT,
+                    [0.0, 0.0, 0.0, 0.0],
+                    g.lat_deg,
+                    g.lon_deg,
+                    relative_alt_m,
+                ));
+                if capture.is_some() {
+                    // Param 5 = 1: shoot.
+                    items.push(MissionItem::mission(cmd::DO_DIGICAM_CONTROL, [0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0]));
+                }
+            }
+        }
+    }
+    items
+}
