@@ -250,3 +250,37 @@ mod tests {
         }
     }
 }
+
+#[cfg(test)]
+mod plan_tests {
+    use super::*;
+    use crate::mission::planner::tests::mission;
+
+    #[test]
+    fn qgc_layers_and_triggers_follow_its_footprint_formulas() {
+        let spec = mission("tower");
+        let plan = qgc_structure_scan(&spec);
+        let gsd_m = spec.target_gsd_m_px;
+        let layer_m = 3648.0 * gsd_m * (1.0 - spec.front_overlap);
+        let trigger_m = 5472.0 * gsd_m * (1.0 - spec.side_overlap);
+        assert_eq!(plan.rings.len(), (spec.height_m / layer_m).ceil() as usize);
+        for pair in plan.rings.windows(2) {
+            assert!((pair[1].altitude_m - pair[0].altitude_m - layer_m).abs() < 1e-9);
+        }
+        let ring = &plan.rings[0];
+        let captures = &plan.captures[ring.first_capture..ring.first_capture + ring.capture_count];
+        let along: f64 = captures
+            .windows(2)
+            .map(|w| (Vector3::from(w[1].position_enu_m) - Vector3::from(w[0].position_enu_m)).norm())
+            .fold(0.0, f64::max);
+        assert!(along <= trigger_m + 1e-9, "{along}");
+        // The camera stays level and the heading faces the structure.
+        for c in captures {
+            assert_eq!(c.gimbal_pitch_deg, 0.0);
+            let forward = crate::geo::horizontal_direction_enu(c.yaw_deg).xy();
+            let inward = -Vector2::new(c.position_enu_m[0], c.position_enu_m[1]).normalize();
+            assert!(forward.dot(&inward) > (TAU / 48.0).cos() - 1e-9);
+        }
+        assert!(plan.rings.iter().all(|r| r.kind == RingKind::Side), "no top cap in QGC's Structure Scan");
+    }
+}

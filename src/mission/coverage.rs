@@ -155,3 +155,67 @@ pub fn analyse_captures(
         })
         .collect()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::camera::CameraModel;
+    use crate::mission::spec::ShapeSpec;
+    use crate::mission::structure::{Face, Footprint};
+
+    fn camera() -> CameraModel {
+        CameraModel {
+            sensor_width_mm: 13.2,
+            sensor_height_mm: 8.8,
+            focal_length_mm: 8.8,
+            image_width_px: 5472,
+            image_height_px: 3648,
+        }
+    }
+
+    /// A 10 m cube and one camera 10 m south of its south wall, level, looking north.
+    fn one_view(distance_m: f64) -> (Solid, Vec<Capture>) {
+        let solid = Solid {
+            footprint: Footprint::of(&ShapeSpec::Box { length_m: 10.0, width_m: 10.0, yaw_deg: 0.0 }),
+            height_m: 10.0,
+        };
+        let capture = Capture {
+            index: 0,
+            ring_id: 0,
+            position_enu_m: [0.0, -5.0 - distance_m, 5.0],
+            yaw_deg: 0.0,
+            gimbal_pitch_deg: 0.0,
+        };
+        (solid, vec![capture])
+    }
+
+    #[test]
+    fn a_view_counts_only_on_the_facing_wall_inside_the_frame_and_the_incidence_limit() {
+        let (solid, captures) = one_view(10.0);
+        let points = analyse_captures(&solid, &captures, &camera(), 0.01, 30.0, 4_000);
+        for p in &points {
+            let on_south_wall = p.sample.face == Face::Side && p.sample.normal.y < -0.99;
+            if p.views > 0 {
+                assert!(on_south_wall, "{:?}", p.sample);
+                let to_camera = Vector3::from(captures[0].position_enu_m) - p.sample.position_m;
+                let incidence = p.sample.normal.dot(&to_camera.normalize()).acos().to_degrees();
+                assert!(incidence <= 30.0 + 1e-9);
+            }
+        }
+        // The middle of the south wall is seen; the wall's corners are beyond 30°.
+        let seen = points.iter().filter(|p| p.views == 1).count();
+        let south = points.iter().filter(|p| p.sample.face == Face::Side && p.sample.normal.y < -0.99).count();
+        assert!(seen > south / 4 && seen < south, "{seen} of {south}");
+    }
+
+    #[test]
+    fn a_view_too_far_for_the_gsd_goal_does_not_count_but_is_reported_as_seen() {
+        // 10 m away this camera resolves 0.27 cm/px; ask for 0.2.
+        let (solid, captures) = one_view(10.0);
+        let points = analyse_captures(&solid, &captures, &camera(), 0.002, 60.0, 4_000);
+        assert!(points.iter().all(|p| p.views == 0));
+        assert!(points.iter().any(|p| (p.best_gsd_m_px - camera().gsd_m_per_px(10.0)).abs() < 1e-9));
+    }
+
+    use nalgebra::Vector3;
+}

@@ -206,3 +206,90 @@ pub fn mission_items(plan: &MissionPlan, sortie: &Sortie) -> Vec<MissionItem> {
     }
     items
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mission::planner::{plan, tests::mission};
+
+    fn items_of(name: &str) -> (MissionPlan, Vec<MissionItem>) {
+        let plan = plan(&mission(name)).unwrap();
+        let items = mission_items(&plan, &plan.sorties[0]);
+        (plan, items)
+    }
+
+    #[test]
+    fn px4_missions_take_off_first_and_give_every_capture_waypoint_its_heading() {
+        let (plan, items) = items_of("tower");
+        assert_eq!(items[0].command, cmd::NAV_TAKEOFF);
+        assert_eq!(items.last().unwrap().command, cmd::NAV_LAND);
+        let shots: Vec<usize> = (0..items.len()).filter(|&i| items[i].command == cmd::IMAGE_START_CAPTURE).collect();
+        assert_eq!(shots.len(), plan.sorties[0].capture_count);
+        for (n, &i) in shots.iter().enumerate() {
+            let waypoint = &items[i - 1];
+            assert_eq!(waypoint.command, cmd::NAV_WAYPOINT);
+            assert!(waypoint.params[3].is_finite(), "capture waypoint without yaw");
+            let capture = &plan.captures[n];
+            assert!((waypoint.params[3] - capture.yaw_deg).abs() < 1e-9);
+            // Single shot, sequence number = capture index + 1.
+            assert_eq!(items[i].params[2], 1.0);
+            assert_eq!(items[i].params[3], (capture.index + 1) as f64);
+        }
+    }
+
+    #[test]
+    fn px4_missions_contain_only_items_and_frames_px4_accepts() {
+        for name in ["tower", "chimney", "lab-article"] {
+            let (_, items) = items_of(name);
+            for item in &items {
+                assert!(
+                    ![cmd::CONDITION_YAW, cmd::NAV_LOITER_TURNS, cmd::DO_ORBIT].contains(&item.command),
+                    "{name}: {item:?}"
+                );
+                let positional = [cmd::NAV_WAYPOINT, cmd::NAV_TAKEOFF, cmd::NAV_LAND].contains(&item.command);
+                let expected_frame = if positional { frame::GLOBAL_RELATIVE_ALT } else { frame::MISSION };
+                assert_eq!(item.frame, expected_frame, "{name}: {item:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn ardupilot_missions_turn_with_condition_yaw_before_each_capture_and_shoot_after_it() {
+        let (plan, items) = items_of("building");
+        assert_eq!(plan.spec.autopilot, Autopilot::Ardupilot);
+        let shots: Vec<usize> = (0..items.len()).filter(|&i| items[i].command == cmd::DO_DIGICAM_CONTROL).collect();
+        assert_eq!(shots.len(), plan.sorties[0].capture_count);
+        for &i in &shots {
+            assert_eq!(items[i - 1].command, cmd::NAV_WAYPOINT);
+            assert_eq!(items[i].params[4], 1.0, "param 5 = shoot");
+            // The heading for this waypoint was set since the previous navigation item.
+            let previous_nav = (0..i - 1).rev().find(|&k| items[k].has_position()).unwrap();
+            assert!(
+                items[previous_nav + 1..i - 1].iter().any(|it| it.command == cmd::CONDITION_YAW),
+                "no CONDITION_YAW before capture waypoint {}",
+                i - 1
+            );
+        }
+        assert!(items.iter().all(|it| it.params.iter().all(|p| p.is_finite())), "ArduPilot rejects NaN");
+        assert!(
+            !items
+                .iter()
+                .any(|it| it.command == cmd::IMAGE_START_CAPTURE || it.command == cmd::DO_GIMBAL_MANAGER_PITCHYAW)
+        );
+        // end_action = "rtl" in building.toml.
+        assert_eq!(items.last().unwrap().command, cmd::NAV_RETURN_TO_LAUNCH);
+    }
+
+    #[test]
+    fn speed_and_gimbal_are_set_before_the_waypoints_that_need_them() {
+        let (plan, items) = items_of("tower");
+        let first_speed = items.iter().position(|i| i.command == cmd::DO_CHANGE_SPEED).unwrap();
+        assert!((items[first_speed].params[1] - plan.rings[0].speed_m_s).abs() < 1e-9);
+        let first_gimbal = items.iter().position(|i| i.command == cmd::DO_GIMBAL_MANAGER_PITCHYAW).unwrap();
+        let first_shot = items.iter().position(|i| i.command == cmd::IMAGE_START_CAPTURE).unwrap();
+        assert!(first_gimbal < first_shot);
+        let pitches: Vec<f64> =
+            items.iter().filter(|i| i.command == cmd::DO_GIMBAL_MANAGER_PITCHYAW).map(|i| i.params[0]).collect();
+        assert_eq!(pitches, vec![0.0, -45.0, -90.0]);
+    }
+}

@@ -44,6 +44,11 @@ use crate::mission::structure::{Footprint, LoopPosition, Piece, Solid};
 /// Elevation of the top-cap ring above the roof edge, degrees.
 const CAP_ELEVATION_DEG: f64 = 45.0;
 
+/// More captures than any inspection flies: a spec that asks for more is a
+/// mistake (an overlap of 0.9999, a view step of a thousandth of a degree),
+/// refused before anything is allocated.
+pub const MAX_CAPTURES: usize = 20_000;
+
 /// What a ring is for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -188,7 +193,14 @@ pub fn plan(spec: &MissionSpec) -> Result<MissionPlan, MissionError> {
         }
         let band = vertical_band(&camera, offset_m, pitch, depth_max_m, spec.max_incidence_deg.to_radians());
         let ring_step_m = band.height_m() * (1.0 - spec.side_overlap);
-        let count = ((spec.height_m / ring_step_m).ceil() as usize + 1).max(2);
+        let rings_needed = spec.height_m / ring_step_m;
+        if !(rings_needed.is_finite() && rings_needed < MAX_CAPTURES as f64 / 3.0) {
+            return Err(infeasible(format!(
+                "at gimbal pitch {pitch_deg}° only {:.3} m of wall per image meets capture.target_gsd_cm_px and capture.max_incidence_deg; the walls would need {rings_needed:.0} rings",
+                band.height_m()
+            )));
+        }
+        let count = (rings_needed.ceil() as usize + 1).max(2);
         for k in 0..count {
             let aim_m = spec.height_m * k as f64 / (count - 1) as f64;
             let altitude_m = (aim_m - band.center_m()).clamp(spec.min_altitude_agl_m, spec.max_altitude_agl_m);
@@ -209,7 +221,8 @@ pub fn plan(spec: &MissionSpec) -> Result<MissionPlan, MissionError> {
             spec,
             rings.len(),
             &mut captures,
-        );
+        )
+        .map_err(infeasible)?;
         loop_position = ring.1;
         direction = -direction;
         rings.push(ring.0);
@@ -247,7 +260,8 @@ pub fn plan(spec: &MissionSpec) -> Result<MissionPlan, MissionError> {
             spec,
             rings.len(),
             &mut captures,
-        );
+        )
+        .map_err(infeasible)?;
         rings.push(ring.0);
 
         let depth_m = spec.standoff_m.min(spec.max_altitude_agl_m - 0.5 - spec.height_m);
@@ -260,13 +274,24 @@ pub fn plan(spec: &MissionSpec) -> Result<MissionPlan, MissionError> {
             )));
         }
         let last = captures.last().map(|c| Vector3::from(c.position_enu_m)).unwrap_or_else(Vector3::zeros);
-        let nadir = nadir_grid(spec, &solid, depth_m, rings.len(), captures.len(), &last);
+        let nadir = nadir_grid(spec, &solid, depth_m, rings.len(), captures.len(), &last).map_err(infeasible)?;
         captures.extend(nadir.1);
         rings.push(nadir.0);
     }
 
     if captures.is_empty() {
         return Err(infeasible("the plan has no captures".to_string()));
+    }
+    // Say plainly when the fence cannot hold the orbit (the leg check below
+    // would catch it too, but less directly).
+    if let Some(outside) =
+        captures.iter().find(|c| !envelope.inside_fence(&Vector2::new(c.position_enu_m[0], c.position_enu_m[1])))
+    {
+        let distance_m = Vector2::new(outside.position_enu_m[0], outside.position_enu_m[1]).norm();
+        return Err(infeasible(format!(
+            "safety.geofence is smaller than the orbit: capture {} of ring {} is {distance_m:.1} m from the structure origin, outside the fence",
+            outside.index, outside.ring_id
+        )));
     }
 
     let first_ring = &rings[0];
@@ -419,7 +444,7 @@ fn loop_ring(
     spec: &MissionSpec,
     ring_id: usize,
     captures: &mut Vec<Capture>,
-) -> (Ring, LoopPosition) {
+) -> Result<(Ring, LoopPosition), String> {
     let r0 = footprint.radius_m;
     let costs: Vec<f64> = pieces
         .iter()
@@ -429,6 +454,12 @@ fn loop_ring(
         })
         .collect();
     let total: f64 = costs.iter().sum();
+    if !(total.is_finite() && captures.len() as f64 + total <= MAX_CAPTURES as f64) {
+        return Err(format!(
+            "a ring at {:.1} m would need {total:.0} images (more than {MAX_CAPTURES} in all): check capture.front_overlap and capture.max_view_step_deg",
+            ring.altitude_m
+        ));
+    }
     let count = (total - 1e-9).ceil().max(3.0) as usize;
     let grown = footprint.grown(ring.offset_m);
     let start_cost = position_to_cost(&costs, start);
@@ -453,7 +484,7 @@ fn loop_ring(
         .map(|w| (Vector3::from(w[1].position_enu_m) - Vector3::from(w[0].position_enu_m)).norm())
         .fold(spacing_m, f64::min);
     let speed_m_s = capture_speed_m_s(spec, ring.min_depth_m, min_spacing_m);
-    (
+    Ok((
         Ring {
             id: ring_id,
             kind: ring.kind,
@@ -466,7 +497,7 @@ fn loop_ring(
             capture_count: count,
         },
         end,
-    )
+    ))
 }
 
 /// Fastest horizontal speed between captures: cruise, the motion-blur limit
@@ -508,7 +539,7 @@ fn nadir_grid(
     ring_id: usize,
     first_capture: usize,
     from: &Vector3<f64>,
-) -> (Ring, Vec<Capture>) {
+) -> Result<(Ring, Vec<Capture>), String> {
     let camera = spec.camera;
     let (width_m, height_m) = camera.footprint_m(depth_m);
     let incidence_limit_m = 2.0 * depth_m * spec.max_incidence_deg.to_radians().tan();
@@ -534,10 +565,18 @@ fn nadir_grid(
     };
     let (a_lo, a_hi) = extent(&along);
     let (c_lo, c_hi) = extent(&across);
-    let lines = if c_hi - c_lo <= cross_m { 1 } else { ((c_hi - c_lo - cross_m) / cross_step_m).ceil() as usize + 1 };
+    let lines_needed = if c_hi - c_lo <= cross_m { 0.0 } else { (c_hi - c_lo - cross_m) / cross_step_m };
     let margin_m = (spec.min_views as f64 * along_step_m - along_m / 2.0).max(0.0);
     let (a_start, a_end) = (a_lo - margin_m, a_hi + margin_m);
-    let per_line = ((a_end - a_start) / along_step_m).ceil() as usize + 1;
+    let per_line_needed = (a_end - a_start) / along_step_m;
+    let images = (lines_needed + 1.0) * (per_line_needed + 1.0);
+    if !(images.is_finite() && first_capture as f64 + images <= MAX_CAPTURES as f64) {
+        return Err(format!(
+            "the nadir cap would need {images:.0} images (more than {MAX_CAPTURES} in all): check capture.front_overlap and capture.side_overlap"
+        ));
+    }
+    let lines = lines_needed.ceil() as usize + 1;
+    let per_line = per_line_needed.ceil() as usize + 1;
     let altitude_m = solid.height_m + depth_m;
 
     // Start with the line end nearest to where the previous ring finished.
@@ -586,5 +625,200 @@ fn nadir_grid(
         first_capture,
         capture_count: captures.len(),
     };
-    (ring, captures)
+    Ok((ring, captures))
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+    use crate::mission::path::WaypointKind;
+    use crate::mission::spec::MissionSpec;
+
+    pub(crate) fn mission(name: &str) -> MissionSpec {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("missions").join(format!("{name}.toml"));
+        MissionSpec::load(&path).unwrap()
+    }
+
+    fn forward_xy(capture: &Capture) -> Vector2<f64> {
+        let forward = capture.world_from_camera().rotation * Vector3::z();
+        forward.xy().normalize()
+    }
+
+    #[test]
+    fn side_rings_fly_at_their_offset_from_the_surface_and_never_closer_than_the_minimum() {
+        for name in ["tower", "building", "chimney"] {
+            let spec = mission(name);
+            let plan = plan(&spec).unwrap();
+            for ring in plan.rings.iter().filter(|r| r.kind == RingKind::Side) {
+                assert!(ring.offset_m >= spec.min_standoff_m + spec.clearance_m, "{name} ring {}", ring.id);
+                for c in &plan.captures[ring.first_capture..ring.first_capture + ring.capture_count] {
+                    let xy = Vector2::new(c.position_enu_m[0], c.position_enu_m[1]);
+                    let distance = plan.solid.footprint.signed_distance_m(&xy);
+                    assert!(
+                        (distance - ring.offset_m).abs() < 1e-6,
+                        "{name} capture {}: {distance} vs {}",
+                        c.index,
+                        ring.offset_m
+                    );
+                }
+            }
+            // Every leg of every sortie, not only the waypoints.
+            assert!(plan.safety.min_clearance_m >= spec.min_standoff_m - 1e-6, "{name}: {:?}", plan.safety);
+        }
+    }
+
+    #[test]
+    fn every_wall_capture_points_at_the_nearest_surface_point() {
+        for name in ["tower", "building"] {
+            let plan = plan(&mission(name)).unwrap();
+            let pieces = plan.solid.footprint.pieces();
+            for c in plan.captures.iter().filter(|c| plan.rings[c.ring_id].kind != RingKind::Nadir) {
+                let xy = Vector2::new(c.position_enu_m[0], c.position_enu_m[1]);
+                // The nearest surface point: search the boundary densely.
+                let nearest = (0..20_000)
+                    .map(|k| plan.solid.footprint.point_at(&pieces, k as f64 / 20_000.0 * pieces.len() as f64).0)
+                    .min_by(|a, b| (a - xy).norm().total_cmp(&(b - xy).norm()))
+                    .unwrap();
+                let toward = (nearest - xy).normalize();
+                let angle_deg = forward_xy(c).dot(&toward).clamp(-1.0, 1.0).acos().to_degrees();
+                assert!(angle_deg < 0.5, "{name} capture {} looks {angle_deg}° off the structure", c.index);
+            }
+        }
+    }
+
+    #[test]
+    fn gimbal_is_level_on_walls_looks_down_at_the_roof_edge_from_the_cap_and_straight_down_over_the_roof() {
+        let spec = mission("tower");
+        let plan = plan(&spec).unwrap();
+        for c in &plan.captures {
+            let ring = &plan.rings[c.ring_id];
+            assert_eq!(c.gimbal_pitch_deg, ring.gimbal_pitch_deg);
+            match ring.kind {
+                RingKind::Side => assert_eq!(c.gimbal_pitch_deg, 0.0),
+                RingKind::Nadir => assert_eq!(c.gimbal_pitch_deg, -90.0),
+                RingKind::Cap => {
+                    assert_eq!(c.gimbal_pitch_deg, -CAP_ELEVATION_DEG);
+                    // The optical axis passes through the roof edge (4 m radius, 30 m up).
+                    let pose = c.world_from_camera();
+                    let origin = pose.translation.vector;
+                    let axis = pose.rotation * Vector3::z();
+                    let t = (spec.height_m - origin.z) / axis.z;
+                    let hit = origin + axis * t;
+                    assert!((hit.xy().norm() - 4.0).abs() < 1e-6, "hits at radius {}", hit.xy().norm());
+                }
+            }
+        }
+        assert!(
+            plan.rings.iter().any(|r| r.kind == RingKind::Cap) && plan.rings.iter().any(|r| r.kind == RingKind::Nadir)
+        );
+    }
+
+    #[test]
+    fn rings_are_spaced_by_the_vertical_footprint_times_one_minus_side_overlap() {
+        let spec = mission("tower");
+        let plan = plan(&spec).unwrap();
+        let side: Vec<&Ring> = plan.rings.iter().filter(|r| r.kind == RingKind::Side).collect();
+        let (_, footprint_height_m) = spec.camera.footprint_m(side[0].offset_m);
+        let step_limit = footprint_height_m * (1.0 - spec.side_overlap);
+        for pair in side.windows(2) {
+            let step = pair[1].altitude_m - pair[0].altitude_m;
+            assert!(step > 0.0 && step <= step_limit + 1e-9, "{step} > {step_limit}");
+        }
+        // Bottom ring at the altitude floor, top ring level with the top edge.
+        assert_eq!(side[0].altitude_m, spec.min_altitude_agl_m);
+        assert!((side[side.len() - 1].altitude_m - spec.height_m).abs() < 1e-9);
+    }
+
+    #[test]
+    fn neighbouring_views_turn_by_at_most_the_view_step() {
+        let spec = mission("tower");
+        let plan = plan(&spec).unwrap();
+        for ring in plan.rings.iter().filter(|r| r.kind != RingKind::Nadir) {
+            let captures = &plan.captures[ring.first_capture..ring.first_capture + ring.capture_count];
+            for pair in captures.windows(2) {
+                let turn = forward_xy(&pair[0]).dot(&forward_xy(&pair[1])).clamp(-1.0, 1.0).acos().to_degrees();
+                assert!(turn <= spec.max_view_step_deg + 1e-6, "ring {} turns {turn}°", ring.id);
+            }
+            assert!(ring.capture_count as f64 >= 360.0 / spec.max_view_step_deg - 1e-9);
+        }
+    }
+
+    #[test]
+    fn capture_speed_keeps_blur_under_a_pixel_and_shots_apart_by_the_trigger_interval() {
+        for name in ["tower", "building", "lab-article"] {
+            let spec = mission(name);
+            let plan = plan(&spec).unwrap();
+            for ring in &plan.rings {
+                let captures = &plan.captures[ring.first_capture..ring.first_capture + ring.capture_count];
+                for pair in captures.windows(2) {
+                    let spacing =
+                        (Vector3::from(pair[1].position_enu_m) - Vector3::from(pair[0].position_enu_m)).norm();
+                    assert!(spacing / ring.speed_m_s >= spec.min_trigger_interval_s - 1e-9, "{name} ring {}", ring.id);
+                }
+                assert!(ring.speed_m_s <= spec.cruise_speed_m_s);
+                // The nearest surface: straight ahead for level rings, straight down for nadir lines.
+                let nearest_depth_m = match ring.kind {
+                    RingKind::Side if ring.gimbal_pitch_deg == 0.0 => ring.offset_m,
+                    RingKind::Nadir => ring.altitude_m - spec.height_m,
+                    _ => continue,
+                };
+                let blur_px = ring.speed_m_s * spec.exposure_s / spec.camera.gsd_m_per_px(nearest_depth_m);
+                assert!(blur_px <= spec.max_motion_blur_px + 1e-9, "{name} ring {}: {blur_px} px", ring.id);
+            }
+        }
+    }
+
+    #[test]
+    fn a_mission_too_long_for_one_battery_becomes_overlapping_sorties_that_each_fit() {
+        let spec = mission("chimney");
+        let plan = plan(&spec).unwrap();
+        assert!(plan.sorties.len() >= 2, "{} sorties", plan.sorties.len());
+        let usable_wh = spec.battery_wh * (1.0 - spec.reserve_fraction);
+        let mut covered = vec![false; plan.captures.len()];
+        for pair in plan.sorties.windows(2) {
+            let end = pair[0].first_capture + pair[0].capture_count;
+            assert_eq!(pair[1].first_capture, end - spec.sortie_overlap_captures as usize);
+        }
+        for sortie in &plan.sorties {
+            assert!(sortie.energy_wh <= usable_wh, "sortie {} needs {} Wh", sortie.index, sortie.energy_wh);
+            let w = &sortie.waypoints;
+            assert_eq!(w.first().unwrap().kind, WaypointKind::Takeoff);
+            assert_eq!(w.last().unwrap().kind, WaypointKind::Land);
+            assert_eq!(w.first().unwrap().position_enu_m, plan.home_enu_m);
+            assert_eq!(w.last().unwrap().position_enu_m, plan.home_enu_m);
+            // The first capture of every sortie restores the gimbal.
+            let first_capture = w.iter().find(|p| matches!(p.kind, WaypointKind::Capture { .. })).unwrap();
+            assert!(first_capture.gimbal_pitch_deg.is_some());
+            for p in w {
+                if let WaypointKind::Capture { capture_index } = p.kind {
+                    covered[capture_index] = true;
+                }
+            }
+        }
+        assert!(covered.iter().all(|&c| c), "every capture is flown by some sortie");
+    }
+
+    #[test]
+    fn a_geofence_smaller_than_the_orbit_is_refused_naming_the_geofence() {
+        let mut spec = mission("tower");
+        spec.geofence = crate::mission::spec::Geofence::Circle { radius_m: 15.0 };
+        let error = plan(&spec).unwrap_err().to_string();
+        assert!(error.contains("safety.geofence") && error.contains("tower.toml"), "{error}");
+    }
+
+    #[test]
+    fn a_launch_point_next_to_the_structure_is_refused() {
+        let mut spec = mission("tower");
+        spec.launch_en_m = Some([5.0, 0.0]);
+        let error = plan(&spec).unwrap_err().to_string();
+        assert!(error.contains("launch point"), "{error}");
+    }
+
+    #[test]
+    fn a_launch_point_across_the_structure_is_reached_without_passing_through_it() {
+        let mut spec = mission("building");
+        spec.launch_en_m = Some([60.0, 60.0]);
+        let plan = plan(&spec).unwrap();
+        assert!(plan.safety.min_clearance_m >= spec.min_standoff_m - 1e-6, "{:?}", plan.safety);
+    }
 }

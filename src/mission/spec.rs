@@ -325,7 +325,7 @@ impl MissionSpec {
     pub fn parse(path: &Path, text: &str) -> Result<Self, MissionError> {
         let file: SpecFile = toml::from_str(text).map_err(|err| MissionError::Parse {
             path: path.to_path_buf(),
-            message: err.to_string().trim_end().to_string(),
+            message: describe_toml_error(text, &err),
         })?;
         Self::from_file(path, file)
     }
@@ -586,6 +586,57 @@ impl MissionSpec {
     }
 }
 
+/// One line for a TOML error: `line L, column C: key `table.key`: message`.
+/// The TOML parser's own text spans several lines and names the key only in
+/// its source excerpt, so the key is recovered from the error's span: the
+/// nearest `key =` on that line and the `[table]` header above it.
+fn describe_toml_error(text: &str, err: &toml::de::Error) -> String {
+    let message = err.message().trim().replace('\n', " ");
+    let Some(span) = err.span() else {
+        return message;
+    };
+    let start = span.start.min(text.len());
+    let line_start = text[..start].rfind('\n').map_or(0, |i| i + 1);
+    let line_number = text[..start].matches('\n').count() + 1;
+    let column = text[line_start..start].chars().count() + 1;
+    let line = &text[line_start..text[line_start..].find('\n').map_or(text.len(), |i| line_start + i)];
+    let header = |l: &str| {
+        let l = l.trim();
+        (l.starts_with('[') && !l.starts_with("[[")).then(|| {
+            let inside = l.trim_start_matches('[');
+            inside[..inside.find(']').unwrap_or(inside.len())].trim().to_string()
+        })
+    };
+    let on_header = header(line).is_some();
+    let table = header(line).or_else(|| text[..line_start].lines().rev().find_map(header));
+    if on_header {
+        // A missing key is reported at its table's header.
+        if let Some(field) = message.strip_prefix("missing field `").and_then(|m| m.split('`').next()) {
+            let table = table.unwrap_or_default();
+            return format!("line {line_number}, column {column}: key `{table}.{field}`: {message}");
+        }
+    }
+    // The key whose value the span points into: text before the last `=`
+    // that precedes the span on this line, after any `{` or `,`.
+    let before = &text[line_start..start];
+    let key = before.rfind('=').map(|eq| {
+        let head = &before[..eq];
+        let from = head.rfind(['{', ',']).map_or(0, |i| i + 1);
+        head[from..].trim().to_string()
+    });
+    let outer_key = key.as_ref().and_then(|_| {
+        // An inline table: `origin = { lat_deg = … }` names `origin.lat_deg`.
+        let head = before.find('{').map(|brace| before[..brace].trim_end().trim_end_matches('=').trim().to_string());
+        head.filter(|h| !h.is_empty())
+    });
+    let dotted: Vec<String> = [table, outer_key, key].into_iter().flatten().filter(|k| !k.is_empty()).collect();
+    if dotted.is_empty() {
+        format!("line {line_number}, column {column}: {message}")
+    } else {
+        format!("line {line_number}, column {column}: key `{}`: {message}", dotted.join("."))
+    }
+}
+
 /// Value checks that name the file and key at fault.
 struct Checker<'a> {
     path: &'a Path,
@@ -631,5 +682,173 @@ impl Checker<'_> {
 
     fn unused(&self, key: &str, present: bool, shape: &str) -> Result<(), MissionError> {
         self.that(!present, key, &format!("no such key for shape = \"{shape}\""), "a value")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const TOWER: &str = include_str!("../../missions/tower.toml");
+
+    fn parse(text: &str) -> Result<MissionSpec, MissionError> {
+        MissionSpec::parse(Path::new("missions/test.toml"), text)
+    }
+
+    /// The error message for `text`, which must fail.
+    fn error(text: &str) -> String {
+        match parse(text) {
+            Ok(_) => panic!("accepted:\n{text}"),
+            Err(e) => e.to_string(),
+        }
+    }
+
+    fn assert_names(message: &str, needles: &[&str]) {
+        assert!(message.contains("missions/test.toml"), "no file in: {message}");
+        for needle in needles {
+            assert!(message.contains(needle), "`{needle}` not in: {message}");
+        }
+    }
+
+    #[test]
+    fn the_issue_example_is_accepted_as_written() {
+        let spec = parse(TOWER).unwrap();
+        assert_eq!(spec.name, "lattice-tower-north");
+        assert_eq!(spec.autopilot, Autopilot::Px4);
+        assert_eq!(spec.shape, ShapeSpec::Cylinder { radius_m: 4.0 });
+        assert!((spec.target_gsd_m_px - 0.005).abs() < 1e-12);
+        // 90 % of the 18.24 m at which the camera resolves 0.5 cm/px.
+        assert!((spec.standoff_m - 16.42).abs() < 0.01, "{}", spec.standoff_m);
+        assert_eq!(spec.gimbal_pitches_deg, vec![0.0]);
+        assert_eq!(spec.geofence, Geofence::Circle { radius_m: 100.0 });
+    }
+
+    #[test]
+    fn a_missing_key_is_named() {
+        let message = error(&TOWER.replace("focal_length_mm = 8.8\n", ""));
+        assert_names(&message, &["key `camera.focal_length_mm`", "missing"]);
+        assert!(!message.contains('\n'), "one line: {message}");
+        let message = error(&TOWER.replace("radius_m = 4.0\n", ""));
+        assert_names(&message, &["structure.radius_m", "cylinder"]);
+    }
+
+    #[test]
+    fn an_unknown_key_is_named() {
+        let message = error(&TOWER.replace("top_cap = true", "top_cap = true\ntop_capp = true"));
+        assert_names(&message, &["top_capp", "unknown field"]);
+    }
+
+    #[test]
+    fn a_wrong_type_is_named_with_its_line() {
+        let message = error(&TOWER.replace("height_m = 30.0", "height_m = \"tall\""));
+        assert_names(&message, &["key `structure.height_m`", "line 10", "invalid type"]);
+        assert!(!message.contains('\n'), "one line: {message}");
+        let message = error(&TOWER.replace("lat_deg = 47.397742", "lat_deg = \"north\""));
+        assert_names(&message, &["key `structure.origin.lat_deg`", "line 7"]);
+    }
+
+    #[test]
+    fn negative_and_impossible_values_are_refused_with_what_was_expected() {
+        let cases = [
+            ("focal_length_mm = 8.8", "focal_length_mm = -8.8", "camera.focal_length_mm", "positive"),
+            ("front_overlap = 0.8", "front_overlap = 1.0", "capture.front_overlap", "[0, 1)"),
+            ("side_overlap = 0.7", "side_overlap = -0.1", "capture.side_overlap", "[0, 1)"),
+            ("min_views = 3", "min_views = 0", "capture.min_views", "at least 1"),
+            ("max_incidence_deg = 60", "max_incidence_deg = 95", "capture.max_incidence_deg", "(0, 90)"),
+            ("reserve_fraction = 0.25", "reserve_fraction = 1.5", "vehicle.reserve_fraction", "fraction"),
+            ("height_m = 30.0", "height_m = 75.0", "structure.height_m", "max_altitude_agl_m"),
+            ("lat_deg = 47.397742", "lat_deg = 147.397742", "structure.origin", "latitude"),
+            ("shape = \"cylinder\"", "shape = \"sphere\"", "structure.shape", "cylinder"),
+            (
+                "geofence = { radius_m = 100.0 }",
+                "geofence = { radius_m = 0.0 }",
+                "safety.geofence.radius_m",
+                "positive",
+            ),
+        ];
+        for (from, to, key, expected) in cases {
+            assert!(TOWER.contains(from), "{from}");
+            let message = error(&TOWER.replace(from, to));
+            assert_names(&message, &[key, expected]);
+        }
+    }
+
+    #[test]
+    fn a_gsd_finer_than_the_minimum_standoff_allows_is_refused() {
+        let message = error(&TOWER.replace("target_gsd_cm_px = 0.5", "target_gsd_cm_px = 0.1"));
+        assert_names(&message, &["capture.target_gsd_cm_px", "safety.min_standoff_m"]);
+    }
+
+    #[test]
+    fn a_standoff_beyond_the_gsd_distance_is_refused() {
+        let message = error(&TOWER.replace("top_cap = true", "top_cap = true\nstandoff_m = 25.0"));
+        assert_names(&message, &["capture.standoff_m", "at most"]);
+    }
+
+    #[test]
+    fn box_keys_on_a_cylinder_are_refused() {
+        let message = error(&TOWER.replace("radius_m = 4.0", "radius_m = 4.0\nlength_m = 3.0"));
+        assert_names(&message, &["structure.length_m", "cylinder"]);
+    }
+
+    #[test]
+    fn mesh_structures_are_refused_with_a_plain_reason() {
+        let message = error(&TOWER.replace("shape = \"cylinder\"", "shape = \"mesh\""));
+        assert_names(&message, &["structure.shape", "not supported"]);
+    }
+
+    /// A tiny deterministic generator (xorshift64*), so the fuzz cases are
+    /// the same on every run.
+    struct Xorshift(u64);
+
+    impl Xorshift {
+        fn next(&mut self) -> u64 {
+            self.0 ^= self.0 >> 12;
+            self.0 ^= self.0 << 25;
+            self.0 ^= self.0 >> 27;
+            self.0.wrapping_mul(0x2545_f491_4f6c_dd1d)
+        }
+    }
+
+    #[test]
+    fn mutated_specs_never_panic_the_parser_or_the_planner() {
+        let replacements = ["0", "-1", "1e308", "nan", "inf", "-inf", "0.0000001", "\"x\"", "true", "[]", "1000000"];
+        let mut rng = Xorshift(0x5eed_1234_abcd_ef01);
+        let numbers: Vec<(usize, usize)> = {
+            let bytes = TOWER.as_bytes();
+            let mut spans = Vec::new();
+            let mut i = 0;
+            while i < bytes.len() {
+                if bytes[i] == b'#' {
+                    while i < bytes.len() && bytes[i] != b'\n' {
+                        i += 1;
+                    }
+                } else if bytes[i] == b'=' {
+                    let start = i + 1;
+                    while i < bytes.len()
+                        && bytes[i] != b'\n'
+                        && bytes[i] != b'#'
+                        && bytes[i] != b','
+                        && bytes[i] != b'}'
+                    {
+                        i += 1;
+                    }
+                    spans.push((start, i));
+                    continue;
+                }
+                i += 1;
+            }
+            spans
+        };
+        for _ in 0..300 {
+            let mut text = TOWER.to_string();
+            let (start, end) = numbers[(rng.next() % numbers.len() as u64) as usize];
+            let value = replacements[(rng.next() % replacements.len() as u64) as usize];
+            text.replace_range(start..end, &format!(" {value} "));
+            if let Ok(spec) = parse(&text) {
+                // Plans may be infeasible; they must not panic.
+                let _ = crate::mission::plan(&spec);
+            }
+        }
     }
 }

@@ -1,0 +1,10 @@
+//! Integration tests: one binary, this file is the table of contents.
+//!
+//! * [`plan`] — `twinspect plan` end to end: every spec in `missions/`
+//!   plans and meets its coverage goal; outputs are complete and readable;
+//!   bad specs fail with a one-line error and write nothing.
+
+// A failed unwrap in a test is a failed assertion.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+mod plan;
