@@ -1,0 +1,3 @@
+//! `twinspect-sim`: run the simulated vehicle from the command line.
+
+fn main() {}
