@@ -9,3 +9,6 @@ pub mod geo;
 pub mod mission_server;
 pub mod params;
 pub mod tlog;
+pub mod modes;
+pub mod vehicle;
+pub mod camera;
