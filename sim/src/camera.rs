@@ -61,7 +61,12 @@ impl Intrinsics {
 /// What the camera looks at.
 pub trait SceneView: Send + Sync {
     /// Renders the view of a camera at `world_from_camera` (OpenCV axes, scene ENU).
-    fn render(&self, intrinsics: &Intrinsics, world_from_camera: &Isometry3<f64>, supersampling: u32) -> image::RgbImage;
+    fn render(
+        &self,
+        intrinsics: &Intrinsics,
+        world_from_camera: &Isometry3<f64>,
+        supersampling: u32,
+    ) -> image::RgbImage;
     /// The scene's geodetic origin.
     fn origin(&self) -> Geodetic;
 }
@@ -88,7 +93,8 @@ fn frd_to_body_vector(v: &Vector3<f64>) -> Vector3<f64> {
 /// CAMERA_IMAGE_CAPTURED `q`: camera FRD (x = optical axis, y = right, z = down) relative to NED.
 pub fn ned_from_camera_frd(world_from_camera: &Isometry3<f64>) -> UnitQuaternion<f64> {
     let r = world_from_camera.rotation.to_rotation_matrix();
-    let (right, down, forward) = (r.matrix().column(0).into_owned(), r.matrix().column(1).into_owned(), r.matrix().column(2).into_owned());
+    let (right, down, forward) =
+        (r.matrix().column(0).into_owned(), r.matrix().column(1).into_owned(), r.matrix().column(2).into_owned());
     // ENU → NED: (e, n, u) → (n, e, -u).
     let ned = |v: Vector3<f64>| Vector3::new(v.y, v.x, -v.z);
     let m = Matrix3::from_columns(&[ned(forward), ned(right), ned(down)]);
@@ -134,7 +140,14 @@ pub struct TruthFrame {
 
 impl TruthFrame {
     /// The entry for an image taken at `world_from_camera`.
-    pub fn new(file: String, image_index: i32, time_utc_us: u64, world_from_camera: &Isometry3<f64>, scene: &Enu, k: &Intrinsics) -> Self {
+    pub fn new(
+        file: String,
+        image_index: i32,
+        time_utc_us: u64,
+        world_from_camera: &Isometry3<f64>,
+        scene: &Enu,
+        k: &Intrinsics,
+    ) -> Self {
         let c = world_from_camera.translation.vector;
         let g = scene.to_geodetic(&c);
         let r = world_from_camera.rotation.to_rotation_matrix();
@@ -214,7 +227,8 @@ mod tests {
         Truth {
             position_enu_m: Vector3::new(1.0, 2.0, 10.0),
             velocity_enu_m_s: Vector3::zeros(),
-            enu_from_body: crate::vehicle::enu_from_ned() * UnitQuaternion::from_euler_angles(0.0, 0.0, yaw_deg.to_radians()),
+            enu_from_body: crate::vehicle::enu_from_ned()
+                * UnitQuaternion::from_euler_angles(0.0, 0.0, yaw_deg.to_radians()),
             yaw_deg,
             gimbal_pitch_deg: pitch_deg,
             gimbal_yaw_deg: 0.0,

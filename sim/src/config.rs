@@ -40,7 +40,13 @@ pub struct GnssModel {
 impl Default for GnssModel {
     /// RTK-grade: about 2 cm.
     fn default() -> Self {
-        GnssModel { noise_horizontal_m: 0.01, noise_vertical_m: 0.015, bias_m: 0.01, bias_time_s: 60.0, attitude_noise_deg: 0.05 }
+        GnssModel {
+            noise_horizontal_m: 0.01,
+            noise_vertical_m: 0.015,
+            bias_m: 0.01,
+            bias_time_s: 60.0,
+            attitude_noise_deg: 0.05,
+        }
     }
 }
 
@@ -105,7 +111,13 @@ pub struct BatteryConfig {
 
 impl Default for BatteryConfig {
     fn default() -> Self {
-        BatteryConfig { capacity_wh: 80.0, initial_fraction: 1.0, flight_power_w: 250.0, idle_power_w: 20.0, sag_v: 0.0 }
+        BatteryConfig {
+            capacity_wh: 80.0,
+            initial_fraction: 1.0,
+            flight_power_w: 250.0,
+            idle_power_w: 20.0,
+            sag_v: 0.0,
+        }
     }
 }
 

@@ -76,7 +76,8 @@ impl FaultInjector {
             self.held = Some(bytes);
             return out;
         }
-        let delay_s = (f.delay_ms + if f.jitter_ms > 0.0 { self.rng.random_range(0.0..f.jitter_ms) } else { 0.0 }) / 1e3;
+        let delay_s =
+            (f.delay_ms + if f.jitter_ms > 0.0 { self.rng.random_range(0.0..f.jitter_ms) } else { 0.0 }) / 1e3;
         let copies = if f.duplicate > 0.0 && self.rng.random_bool(f.duplicate.min(1.0)) { 2 } else { 1 };
         for _ in 0..copies {
             out.push(Delivery { delay_s, bytes: bytes.clone() });

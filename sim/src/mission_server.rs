@@ -27,8 +27,8 @@
 #![allow(deprecated)]
 
 use mavlink::dialects::ardupilotmega::{
-    MavCmd, MavMessage, MavMissionResult, MavMissionType, MISSION_ACK_DATA, MISSION_COUNT_DATA,
-    MISSION_ITEM_INT_DATA, MISSION_REQUEST_DATA, MISSION_REQUEST_INT_DATA,
+    MISSION_ACK_DATA, MISSION_COUNT_DATA, MISSION_ITEM_INT_DATA, MISSION_REQUEST_DATA, MISSION_REQUEST_INT_DATA,
+    MavCmd, MavMessage, MavMissionResult, MavMissionType,
 };
 
 use crate::config::Flavour;
@@ -238,10 +238,10 @@ impl MissionServer {
                 }
                 reply.messages.push(self.ack(peer, m.mission_type, MavMissionResult::MAV_MISSION_ACCEPTED));
             }
-            MavMessage::MISSION_SET_CURRENT(m) if m.target_system == self.own.0 => {
-                if usize::from(m.seq) < self.lists[0].len() {
-                    reply.events.push(MissionEvent::CurrentSet(m.seq));
-                }
+            MavMessage::MISSION_SET_CURRENT(m)
+                if m.target_system == self.own.0 && usize::from(m.seq) < self.lists[0].len() =>
+            {
+                reply.events.push(MissionEvent::CurrentSet(m.seq));
             }
             _ => {}
         }
@@ -406,9 +406,16 @@ pub fn is_positional(command: MavCmd) -> bool {
 fn check_item(flavour: Flavour, kind: ListKind, item: &MISSION_ITEM_INT_DATA) -> Result<(), MavMissionResult> {
     use MavCmd::*;
     let frame = item.frame as u8;
-    let global = matches!(frame, frame::GLOBAL | frame::GLOBAL_RELATIVE_ALT | frame::GLOBAL_INT | frame::GLOBAL_RELATIVE_ALT_INT);
+    let global = matches!(
+        frame,
+        frame::GLOBAL | frame::GLOBAL_RELATIVE_ALT | frame::GLOBAL_INT | frame::GLOBAL_RELATIVE_ALT_INT
+    );
     if flavour == Flavour::Ardupilot {
-        return if global || frame == frame::MISSION { Ok(()) } else { Err(MavMissionResult::MAV_MISSION_UNSUPPORTED_FRAME) };
+        return if global || frame == frame::MISSION {
+            Ok(())
+        } else {
+            Err(MavMissionResult::MAV_MISSION_UNSUPPORTED_FRAME)
+        };
     }
     if !global && frame != frame::MISSION {
         return Err(MavMissionResult::MAV_MISSION_UNSUPPORTED_FRAME);
@@ -460,7 +467,11 @@ fn check_item(flavour: Flavour, kind: ListKind, item: &MISSION_ITEM_INT_DATA) ->
     if positional != global && item.command != MAV_CMD_NAV_RETURN_TO_LAUNCH {
         // PX4 parses positional items only in global frames and the rest
         // only in the mission frame.
-        return Err(if global { MavMissionResult::MAV_MISSION_UNSUPPORTED } else { MavMissionResult::MAV_MISSION_UNSUPPORTED_FRAME });
+        return Err(if global {
+            MavMissionResult::MAV_MISSION_UNSUPPORTED
+        } else {
+            MavMissionResult::MAV_MISSION_UNSUPPORTED_FRAME
+        });
     }
     Ok(())
 }
@@ -468,7 +479,7 @@ fn check_item(flavour: Flavour, kind: ListKind, item: &MISSION_ITEM_INT_DATA) ->
 #[cfg(test)]
 mod tests {
     use super::*;
-    use mavlink::dialects::ardupilotmega::{MavFrame, MISSION_REQUEST_LIST_DATA};
+    use mavlink::dialects::ardupilotmega::{MISSION_REQUEST_LIST_DATA, MavFrame};
 
     const GCS: (u8, u8) = (255, 190);
 
@@ -518,10 +529,30 @@ mod tests {
         let mut server = MissionServer::new(Flavour::Px4, (1, 1), false);
         let r = server.on_message(0.0, GCS, &count(3));
         assert_eq!(requested_seq(&r.messages[0]), Some((0, true)));
-        let r = server.on_message(0.01, GCS, &MavMessage::MISSION_ITEM_INT(item(0, MavCmd::MAV_CMD_NAV_TAKEOFF, MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT)));
+        let r = server.on_message(
+            0.01,
+            GCS,
+            &MavMessage::MISSION_ITEM_INT(item(
+                0,
+                MavCmd::MAV_CMD_NAV_TAKEOFF,
+                MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT,
+            )),
+        );
         assert_eq!(requested_seq(&r.messages[0]), Some((1, false)));
-        server.on_message(0.02, GCS, &MavMessage::MISSION_ITEM_INT(item(1, MavCmd::MAV_CMD_NAV_WAYPOINT, MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT)));
-        let r = server.on_message(0.03, GCS, &MavMessage::MISSION_ITEM_INT(item(2, MavCmd::MAV_CMD_NAV_LAND, MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT)));
+        server.on_message(
+            0.02,
+            GCS,
+            &MavMessage::MISSION_ITEM_INT(item(
+                1,
+                MavCmd::MAV_CMD_NAV_WAYPOINT,
+                MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT,
+            )),
+        );
+        let r = server.on_message(
+            0.03,
+            GCS,
+            &MavMessage::MISSION_ITEM_INT(item(2, MavCmd::MAV_CMD_NAV_LAND, MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT)),
+        );
         assert_eq!(ack_result(&r.messages[0]), Some(MavMissionResult::MAV_MISSION_ACCEPTED));
         assert_eq!(r.events, vec![MissionEvent::MissionReplaced]);
         assert_eq!(server.mission().len(), 3);
@@ -533,11 +564,27 @@ mod tests {
     #[test]
     fn unsupported_items_and_frames_are_refused_with_px4_result_codes() {
         let cases = [
-            (MavCmd::MAV_CMD_NAV_LOITER_TURNS, MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT, MavMissionResult::MAV_MISSION_UNSUPPORTED),
+            (
+                MavCmd::MAV_CMD_NAV_LOITER_TURNS,
+                MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                MavMissionResult::MAV_MISSION_UNSUPPORTED,
+            ),
             (MavCmd::MAV_CMD_CONDITION_YAW, MavFrame::MAV_FRAME_MISSION, MavMissionResult::MAV_MISSION_UNSUPPORTED),
-            (MavCmd::MAV_CMD_DO_ORBIT, MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT, MavMissionResult::MAV_MISSION_UNSUPPORTED),
-            (MavCmd::MAV_CMD_NAV_WAYPOINT, MavFrame::MAV_FRAME_GLOBAL_TERRAIN_ALT, MavMissionResult::MAV_MISSION_UNSUPPORTED_FRAME),
-            (MavCmd::MAV_CMD_NAV_WAYPOINT, MavFrame::MAV_FRAME_LOCAL_NED, MavMissionResult::MAV_MISSION_UNSUPPORTED_FRAME),
+            (
+                MavCmd::MAV_CMD_DO_ORBIT,
+                MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                MavMissionResult::MAV_MISSION_UNSUPPORTED,
+            ),
+            (
+                MavCmd::MAV_CMD_NAV_WAYPOINT,
+                MavFrame::MAV_FRAME_GLOBAL_TERRAIN_ALT,
+                MavMissionResult::MAV_MISSION_UNSUPPORTED_FRAME,
+            ),
+            (
+                MavCmd::MAV_CMD_NAV_WAYPOINT,
+                MavFrame::MAV_FRAME_LOCAL_NED,
+                MavMissionResult::MAV_MISSION_UNSUPPORTED_FRAME,
+            ),
         ];
         for (command, frame, expected) in cases {
             let mut server = MissionServer::new(Flavour::Px4, (1, 1), false);
@@ -552,7 +599,11 @@ mod tests {
     fn ardupilot_accepts_condition_yaw() {
         let mut server = MissionServer::new(Flavour::Ardupilot, (1, 1), false);
         server.on_message(0.0, GCS, &count(1));
-        let r = server.on_message(0.01, GCS, &MavMessage::MISSION_ITEM_INT(item(0, MavCmd::MAV_CMD_CONDITION_YAW, MavFrame::MAV_FRAME_MISSION)));
+        let r = server.on_message(
+            0.01,
+            GCS,
+            &MavMessage::MISSION_ITEM_INT(item(0, MavCmd::MAV_CMD_CONDITION_YAW, MavFrame::MAV_FRAME_MISSION)),
+        );
         assert_eq!(ack_result(&r.messages[0]), Some(MavMissionResult::MAV_MISSION_ACCEPTED));
     }
 
@@ -560,7 +611,8 @@ mod tests {
     fn a_duplicate_item_is_answered_by_asking_again_for_the_next_one() {
         let mut server = MissionServer::new(Flavour::Px4, (1, 1), false);
         server.on_message(0.0, GCS, &count(2));
-        let first = MavMessage::MISSION_ITEM_INT(item(0, MavCmd::MAV_CMD_NAV_TAKEOFF, MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT));
+        let first =
+            MavMessage::MISSION_ITEM_INT(item(0, MavCmd::MAV_CMD_NAV_TAKEOFF, MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT));
         server.on_message(0.01, GCS, &first);
         let r = server.on_message(0.02, GCS, &first);
         assert_eq!(requested_seq(&r.messages[0]), Some((1, false)));
@@ -575,7 +627,8 @@ mod tests {
         for step in 1..40 {
             let r = server.on_tick(f64::from(step) * 0.1);
             repeats += r.messages.iter().filter(|m| requested_seq(m).is_some()).count();
-            cancelled |= r.messages.iter().any(|m| ack_result(m) == Some(MavMissionResult::MAV_MISSION_OPERATION_CANCELLED));
+            cancelled |=
+                r.messages.iter().any(|m| ack_result(m) == Some(MavMissionResult::MAV_MISSION_OPERATION_CANCELLED));
         }
         assert_eq!(repeats, (MAX_TRIES - 1) as usize);
         assert!(cancelled && !server.uploading());
@@ -585,7 +638,15 @@ mod tests {
     fn download_serves_every_item_and_a_bad_sequence_number_is_refused() {
         let mut server = MissionServer::new(Flavour::Px4, (1, 1), false);
         server.on_message(0.0, GCS, &count(1));
-        server.on_message(0.0, GCS, &MavMessage::MISSION_ITEM_INT(item(0, MavCmd::MAV_CMD_NAV_TAKEOFF, MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT)));
+        server.on_message(
+            0.0,
+            GCS,
+            &MavMessage::MISSION_ITEM_INT(item(
+                0,
+                MavCmd::MAV_CMD_NAV_TAKEOFF,
+                MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT,
+            )),
+        );
         let r = server.on_message(
             1.0,
             GCS,
@@ -605,7 +666,9 @@ mod tests {
             })
         };
         let r = server.on_message(1.0, GCS, &ask(0));
-        assert!(matches!(&r.messages[0], MavMessage::MISSION_ITEM_INT(i) if i.command == MavCmd::MAV_CMD_NAV_TAKEOFF && i.target_system == 255));
+        assert!(
+            matches!(&r.messages[0], MavMessage::MISSION_ITEM_INT(i) if i.command == MavCmd::MAV_CMD_NAV_TAKEOFF && i.target_system == 255)
+        );
         let r = server.on_message(1.0, GCS, &ask(5));
         assert_eq!(ack_result(&r.messages[0]), Some(MavMissionResult::MAV_MISSION_INVALID_SEQUENCE));
     }
@@ -614,8 +677,24 @@ mod tests {
     fn the_early_ack_fault_acknowledges_one_item_before_the_end() {
         let mut server = MissionServer::new(Flavour::Px4, (1, 1), true);
         server.on_message(0.0, GCS, &count(3));
-        server.on_message(0.0, GCS, &MavMessage::MISSION_ITEM_INT(item(0, MavCmd::MAV_CMD_NAV_TAKEOFF, MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT)));
-        let r = server.on_message(0.0, GCS, &MavMessage::MISSION_ITEM_INT(item(1, MavCmd::MAV_CMD_NAV_WAYPOINT, MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT)));
+        server.on_message(
+            0.0,
+            GCS,
+            &MavMessage::MISSION_ITEM_INT(item(
+                0,
+                MavCmd::MAV_CMD_NAV_TAKEOFF,
+                MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT,
+            )),
+        );
+        let r = server.on_message(
+            0.0,
+            GCS,
+            &MavMessage::MISSION_ITEM_INT(item(
+                1,
+                MavCmd::MAV_CMD_NAV_WAYPOINT,
+                MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT,
+            )),
+        );
         assert_eq!(ack_result(&r.messages[0]), Some(MavMissionResult::MAV_MISSION_ACCEPTED));
         assert_eq!(requested_seq(&r.messages[1]), Some((2, false)));
         assert!(server.uploading());

@@ -22,9 +22,9 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 
-use crate::config::{CommandFaults, Flavour, SimConfig, PX4_SITL_HOME};
+use crate::config::{CommandFaults, Flavour, PX4_SITL_HOME, SimConfig};
 use crate::geo::{Enu, Geodetic};
-use crate::mission_server::{is_positional, MissionEvent, MissionServer};
+use crate::mission_server::{MissionEvent, MissionServer, is_positional};
 use crate::modes::{self, Mode};
 use crate::params::ParamTable;
 
@@ -202,7 +202,11 @@ impl Vehicle {
             speed_m_s,
             gimbal_pitch_deg: 0.0,
             gimbal_yaw_deg: 0.0,
-            missions: MissionServer::new(flavour, (config.system_id, AUTOPILOT_COMPONENT), config.command_faults.early_mission_ack),
+            missions: MissionServer::new(
+                flavour,
+                (config.system_id, AUTOPILOT_COMPONENT),
+                config.command_faults.early_mission_ack,
+            ),
             mission_seq: 0,
             mission_state: MissionState::MISSION_STATE_NO_MISSION,
             phase: Phase::Travel,
@@ -345,19 +349,19 @@ impl Vehicle {
                     }
                 }
             }
-            MavMessage::COMMAND_LONG(c) if c.target_system == self.system_id => {
-                if c.target_component == AUTOPILOT_COMPONENT || c.target_component == 0 {
-                    let params = [c.param1, c.param2, c.param3, c.param4, c.param5, c.param6, c.param7];
-                    self.on_command(now_s, from, c.command, params, false);
-                }
+            MavMessage::COMMAND_LONG(c)
+                if c.target_system == self.system_id && matches!(c.target_component, AUTOPILOT_COMPONENT | 0) =>
+            {
+                let params = [c.param1, c.param2, c.param3, c.param4, c.param5, c.param6, c.param7];
+                self.on_command(now_s, from, c.command, params, false);
             }
-            MavMessage::COMMAND_INT(c) if c.target_system == self.system_id => {
-                if c.target_component == AUTOPILOT_COMPONENT || c.target_component == 0 {
-                    // Positions arrive as degrees × 1e7.
-                    let params = [c.param1, c.param2, c.param3, c.param4, c.x as f32 * 1e-7, c.y as f32 * 1e-7, c.z];
-                    let exact = Some((f64::from(c.x) * 1e-7, f64::from(c.y) * 1e-7));
-                    self.on_command_int(now_s, from, c.command, params, exact);
-                }
+            MavMessage::COMMAND_INT(c)
+                if c.target_system == self.system_id && matches!(c.target_component, AUTOPILOT_COMPONENT | 0) =>
+            {
+                // Positions arrive as degrees × 1e7.
+                let params = [c.param1, c.param2, c.param3, c.param4, c.x as f32 * 1e-7, c.y as f32 * 1e-7, c.z];
+                let exact = Some((f64::from(c.x) * 1e-7, f64::from(c.y) * 1e-7));
+                self.on_command_int(now_s, from, c.command, params, exact);
             }
             MavMessage::PARAM_REQUEST_LIST(p) if p.target_system == self.system_id => {
                 for index in 0..self.params.len() {
@@ -435,7 +439,10 @@ impl Vehicle {
     /// PX4's feasibility checks: why the stored mission cannot be flown, if it cannot.
     fn infeasible(&self) -> Option<String> {
         let mission = self.missions.mission();
-        let first_nav = mission.iter().skip(if self.flavour == Flavour::Ardupilot { 1 } else { 0 }).find(|i| is_positional(i.command));
+        let first_nav = mission
+            .iter()
+            .skip(if self.flavour == Flavour::Ardupilot { 1 } else { 0 })
+            .find(|i| is_positional(i.command));
         if self.flavour == Flavour::Px4 && !self.airborne {
             match first_nav {
                 Some(i) if i.command == MavCmd::MAV_CMD_NAV_TAKEOFF => {
@@ -464,7 +471,9 @@ impl Vehicle {
                 alt_amsl_m: self.home_geo.alt_amsl_m,
             });
             match item.command {
-                MavCmd::MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION if (p - point).xy().norm() > f64::from(item.param1) => return false,
+                MavCmd::MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION if (p - point).xy().norm() > f64::from(item.param1) => {
+                    return false;
+                }
                 MavCmd::MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION => polygon.push(point),
                 _ => {}
             }
@@ -493,7 +502,14 @@ impl Vehicle {
         }));
     }
 
-    fn on_command_int(&mut self, now_s: f64, from: (u8, u8), command: MavCmd, params: [f32; 7], exact: Option<(f64, f64)>) {
+    fn on_command_int(
+        &mut self,
+        now_s: f64,
+        from: (u8, u8),
+        command: MavCmd,
+        params: [f32; 7],
+        exact: Option<(f64, f64)>,
+    ) {
         // Same handling as COMMAND_LONG, but positions keep their full precision.
         self.exact_position = exact;
         self.on_command(now_s, from, command, params, true);
@@ -568,7 +584,8 @@ impl Vehicle {
                     MavResult::MAV_RESULT_DENIED
                 } else {
                     let (lat, lon) = self.exact_position.unwrap_or((f64::from(p[4]), f64::from(p[5])));
-                    let target = self.frame.to_enu(&Geodetic { lat_deg: lat, lon_deg: lon, alt_amsl_m: f64::from(p[6]) });
+                    let target =
+                        self.frame.to_enu(&Geodetic { lat_deg: lat, lon_deg: lon, alt_amsl_m: f64::from(p[6]) });
                     if p[0] > 0.0 {
                         self.speed_m_s = f64::from(p[0]);
                     }
@@ -580,7 +597,8 @@ impl Vehicle {
             }
             MAV_CMD_DO_SET_ROI_LOCATION => {
                 let (lat, lon) = self.exact_position.unwrap_or((f64::from(p[4]), f64::from(p[5])));
-                self.roi = Some(self.frame.to_enu(&Geodetic { lat_deg: lat, lon_deg: lon, alt_amsl_m: f64::from(p[6]) }));
+                self.roi =
+                    Some(self.frame.to_enu(&Geodetic { lat_deg: lat, lon_deg: lon, alt_amsl_m: f64::from(p[6]) }));
                 MavResult::MAV_RESULT_ACCEPTED
             }
             MAV_CMD_DO_SET_ROI_NONE => {
@@ -618,7 +636,8 @@ impl Vehicle {
                 if interval_us < -0.5 {
                     self.intervals_s.insert(id, f64::INFINITY);
                 } else if interval_us.abs() < 0.5 {
-                    let default = default_rates(self.flavour).into_iter().find(|(m, _)| *m == id).map(|(_, hz)| 1.0 / hz);
+                    let default =
+                        default_rates(self.flavour).into_iter().find(|(m, _)| *m == id).map(|(_, hz)| 1.0 / hz);
                     self.intervals_s.insert(id, default.unwrap_or(f64::INFINITY));
                 } else {
                     self.intervals_s.insert(id, f64::from(interval_us) / 1e6);
@@ -676,7 +695,10 @@ impl Vehicle {
             if !self.missions.mission().is_empty()
                 && let Some(reason) = self.infeasible()
             {
-                self.status_text(MavSeverity::MAV_SEVERITY_CRITICAL, &format!("Preflight Fail: mission invalid: {reason}"));
+                self.status_text(
+                    MavSeverity::MAV_SEVERITY_CRITICAL,
+                    &format!("Preflight Fail: mission invalid: {reason}"),
+                );
                 return MavResult::MAV_RESULT_DENIED;
             }
         }
@@ -767,7 +789,9 @@ impl Vehicle {
                     target.z = self.position.z;
                     if (target - self.position).xy().norm() < 0.5 {
                         self.enter(now_s, Mode::Land);
-                        self.send(MavMessage::MISSION_ITEM_REACHED(MISSION_ITEM_REACHED_DATA { seq: self.mission_seq }));
+                        self.send(MavMessage::MISSION_ITEM_REACHED(MISSION_ITEM_REACHED_DATA {
+                            seq: self.mission_seq,
+                        }));
                         return;
                     }
                     self.target = Some(target);
@@ -792,16 +816,20 @@ impl Vehicle {
             }
             let horizontal = (target - self.position).xy().norm();
             let vertical = (target.z - self.position.z).abs();
-            let acceptance = if item.command == MavCmd::MAV_CMD_NAV_WAYPOINT && item.param2 > 0.0 && self.flavour == Flavour::Px4 {
-                f64::from(item.param2)
-            } else if item.command == MavCmd::MAV_CMD_NAV_TAKEOFF {
-                f64::INFINITY
-            } else {
-                self.acceptance_radius_m()
-            };
+            let acceptance =
+                if item.command == MavCmd::MAV_CMD_NAV_WAYPOINT && item.param2 > 0.0 && self.flavour == Flavour::Px4 {
+                    f64::from(item.param2)
+                } else if item.command == MavCmd::MAV_CMD_NAV_TAKEOFF {
+                    f64::INFINITY
+                } else {
+                    self.acceptance_radius_m()
+                };
             match self.phase {
                 Phase::Travel => {
-                    if horizontal <= acceptance && vertical <= ALT_ACCEPTANCE_M.min(if item.command == MavCmd::MAV_CMD_NAV_TAKEOFF { 0.5 } else { 1.0 }) {
+                    if horizontal <= acceptance
+                        && vertical
+                            <= ALT_ACCEPTANCE_M.min(if item.command == MavCmd::MAV_CMD_NAV_TAKEOFF { 0.5 } else { 1.0 })
+                    {
                         self.phase = Phase::Yaw;
                     } else {
                         return;
@@ -818,7 +846,9 @@ impl Vehicle {
             }
             if self.phase == Phase::Yaw {
                 let yaw_ok = match self.target_yaw_deg {
-                    Some(yaw) if self.flavour == Flavour::Px4 => angle_error_deg(yaw, self.yaw_deg).abs() < self.param("MIS_YAW_ERR", 12.0),
+                    Some(yaw) if self.flavour == Flavour::Px4 => {
+                        angle_error_deg(yaw, self.yaw_deg).abs() < self.param("MIS_YAW_ERR", 12.0)
+                    }
                     _ => true,
                 };
                 if !yaw_ok {
@@ -861,9 +891,9 @@ impl Vehicle {
             MAV_CMD_DO_CHANGE_SPEED if item.param2 > 0.0 => self.speed_m_s = f64::from(item.param2),
             MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW => self.set_gimbal(item.param1, item.param2),
             MAV_CMD_DO_MOUNT_CONTROL => self.set_gimbal(item.param1, item.param3),
-            MAV_CMD_IMAGE_START_CAPTURE => {
-                self.triggers.push(TriggerRequest { at_s: now_s, sequence: (item.param4 > 0.0).then_some(item.param4 as u32) })
-            }
+            MAV_CMD_IMAGE_START_CAPTURE => self
+                .triggers
+                .push(TriggerRequest { at_s: now_s, sequence: (item.param4 > 0.0).then_some(item.param4 as u32) }),
             MAV_CMD_DO_DIGICAM_CONTROL if (item.x - 1).abs() <= 1 || item.x == 1 => {
                 self.triggers.push(TriggerRequest { at_s: now_s, sequence: None })
             }
@@ -877,7 +907,11 @@ impl Vehicle {
     fn item_position(&self, item: &MISSION_ITEM_INT_DATA) -> Vector3<f64> {
         let relative = matches!(item.frame as u8, 3 | 6);
         let alt_amsl = if relative { self.home_geo.alt_amsl_m + f64::from(item.z) } else { f64::from(item.z) };
-        self.frame.to_enu(&Geodetic { lat_deg: f64::from(item.x) * 1e-7, lon_deg: f64::from(item.y) * 1e-7, alt_amsl_m: alt_amsl })
+        self.frame.to_enu(&Geodetic {
+            lat_deg: f64::from(item.x) * 1e-7,
+            lon_deg: f64::from(item.y) * 1e-7,
+            alt_amsl_m: alt_amsl,
+        })
     }
 
     /// Sets the target for the current mode (other than the mission).
@@ -944,7 +978,11 @@ impl Vehicle {
         let horizontal = to_target.xy();
         let distance = horizontal.norm();
         let speed = self.speed_m_s.min(if self.flavour == Flavour::Px4 { 12.0 } else { 20.0 });
-        let desired_h = if distance > 1e-3 { horizontal / distance * speed.min((2.0 * accel * distance).sqrt()) } else { horizontal * 0.0 };
+        let desired_h = if distance > 1e-3 {
+            horizontal / distance * speed.min((2.0 * accel * distance).sqrt())
+        } else {
+            horizontal * 0.0
+        };
         let landing = self.mode == Mode::Land;
         let desired_v = if landing {
             let slow = if self.position.z < 3.0 { self.param("MPC_LAND_SPEED", 0.7) } else { self.descent_rate_m_s() };
@@ -1023,7 +1061,8 @@ impl Vehicle {
             let land_limit = self.param(if self.flavour == Flavour::Px4 { "COM_DISARM_LAND" } else { "__" }, 2.0);
             let preflight_limit = self.param("COM_DISARM_PRFLT", 10.0);
             let landed_expired = since_land.is_some_and(|s| s >= land_limit);
-            let preflight_expired = since_land.is_none() && now_s - self.armed_at_s >= preflight_limit && self.mode != Mode::Takeoff;
+            let preflight_expired =
+                since_land.is_none() && now_s - self.armed_at_s >= preflight_limit && self.mode != Mode::Takeoff;
             if landed_expired || preflight_expired {
                 self.armed = false;
                 self.status_text(MavSeverity::MAV_SEVERITY_INFO, "Disarmed by auto disarm");
@@ -1154,7 +1193,12 @@ impl Vehicle {
             }
             if id == TIMESYNC_DATA::ID {
                 // PX4 asks its peer for time sync; answers are not needed by the simulator.
-                self.send(MavMessage::TIMESYNC(TIMESYNC_DATA { tc1: 0, ts1: (now_s * 1e9) as i64, target_system: 0, target_component: 0 }));
+                self.send(MavMessage::TIMESYNC(TIMESYNC_DATA {
+                    tc1: 0,
+                    ts1: (now_s * 1e9) as i64,
+                    target_system: 0,
+                    target_component: 0,
+                }));
                 continue;
             }
             if let Some(m) = self.message_by_id(now_s, id) {
@@ -1253,7 +1297,11 @@ impl Vehicle {
                     epv: (v_acc_m * 100.0).max(1.0) as u16,
                     vel: (self.velocity.xy().norm() * 100.0) as u16,
                     cog: (self.velocity.x.atan2(self.velocity.y).to_degrees().rem_euclid(360.0) * 100.0) as u16,
-                    fix_type: if h_acc_m < 0.05 { GpsFixType::GPS_FIX_TYPE_RTK_FIXED } else { GpsFixType::GPS_FIX_TYPE_3D_FIX },
+                    fix_type: if h_acc_m < 0.05 {
+                        GpsFixType::GPS_FIX_TYPE_RTK_FIXED
+                    } else {
+                        GpsFixType::GPS_FIX_TYPE_3D_FIX
+                    },
                     satellites_visible: 16,
                     alt_ellipsoid: (g.alt_amsl_m * 1e3).round() as i32,
                     h_acc: (h_acc_m * 1e3) as u32,
@@ -1307,7 +1355,9 @@ impl Vehicle {
                 time_usec: (now_s * 1e6) as u64,
                 ..HOME_POSITION_DATA::default()
             }),
-            SYSTEM_TIME_DATA::ID => MavMessage::SYSTEM_TIME(SYSTEM_TIME_DATA { time_unix_usec: self.utc_us(now_s), time_boot_ms }),
+            SYSTEM_TIME_DATA::ID => {
+                MavMessage::SYSTEM_TIME(SYSTEM_TIME_DATA { time_unix_usec: self.utc_us(now_s), time_boot_ms })
+            }
             MISSION_CURRENT_DATA::ID => MavMessage::MISSION_CURRENT(MISSION_CURRENT_DATA {
                 seq: self.mission_seq,
                 total: if self.missions.mission_ready(now_s) { self.missions.mission().len() as u16 } else { u16::MAX },
@@ -1326,7 +1376,11 @@ impl Vehicle {
                 throttle: if self.airborne { 50 } else { 0 },
             }),
             GIMBAL_DEVICE_ATTITUDE_STATUS_DATA::ID => {
-                let q = UnitQuaternion::from_euler_angles(0.0, self.gimbal_pitch_deg.to_radians(), self.gimbal_yaw_deg.to_radians());
+                let q = UnitQuaternion::from_euler_angles(
+                    0.0,
+                    self.gimbal_pitch_deg.to_radians(),
+                    self.gimbal_yaw_deg.to_radians(),
+                );
                 MavMessage::GIMBAL_DEVICE_ATTITUDE_STATUS(GIMBAL_DEVICE_ATTITUDE_STATUS_DATA {
                     time_boot_ms,
                     q: [q.w as f32, q.i as f32, q.j as f32, q.k as f32],

@@ -1,0 +1,386 @@
+//! The simulator on the wire: a minimal ground station written in this
+//! test with the `mavlink` crate talks to it over UDP loopback.
+
+// A failed unwrap in a test is a failed assertion.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic, deprecated)]
+
+use std::net::SocketAddr;
+use std::time::{Duration, Instant};
+
+use mavlink::dialects::ardupilotmega::*;
+use mavlink::{MavHeader, MavlinkVersion};
+use tokio::net::UdpSocket;
+use twinspect_sim::config::{Flavour, SimConfig};
+use twinspect_sim::runner::SimVehicle;
+
+const GCS: (u8, u8) = (255, 190);
+
+struct Gcs {
+    socket: UdpSocket,
+    vehicle: SocketAddr,
+    sequence: u8,
+    buffer: Vec<u8>,
+}
+
+impl Gcs {
+    async fn connect(vehicle: SocketAddr) -> Self {
+        let socket = UdpSocket::bind("127.0.0.1:0").await.unwrap();
+        let mut gcs = Gcs { socket, vehicle, sequence: 0, buffer: vec![0; 65_536] };
+        gcs.heartbeat().await;
+        gcs
+    }
+
+    async fn send(&mut self, message: MavMessage) {
+        let header = MavHeader { system_id: u32::from(GCS.0), component_id: GCS.1, sequence: self.sequence };
+        self.sequence = self.sequence.wrapping_add(1);
+        let mut frame = Vec::new();
+        mavlink::write_versioned_msg(&mut frame, MavlinkVersion::V2, header, &message).unwrap();
+        self.socket.send_to(&frame, self.vehicle).await.unwrap();
+    }
+
+    async fn heartbeat(&mut self) {
+        self.send(MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: 0,
+            mavtype: MavType::MAV_TYPE_GCS,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+            base_mode: MavModeFlag::empty(),
+            system_status: MavState::MAV_STATE_ACTIVE,
+            mavlink_version: 3,
+        }))
+        .await;
+    }
+
+    /// The next message (any), or None after `timeout`.
+    async fn recv(&mut self, timeout: Duration) -> Option<(MavHeader, MavMessage)> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let left = deadline.checked_duration_since(Instant::now())?;
+            let n = tokio::time::timeout(left, self.socket.recv(&mut self.buffer)).await.ok()?.ok()?;
+            let mut reader = mavlink::MavlinkReader::new(&self.buffer[..n]);
+            if let Ok(m) = reader.read_any_message::<MavMessage>() {
+                return Some(m);
+            }
+        }
+    }
+
+    /// Waits for a message matching `pick`, sending a heartbeat each second.
+    async fn wait_for<T>(
+        &mut self,
+        timeout: Duration,
+        mut pick: impl FnMut(&MavHeader, &MavMessage) -> Option<T>,
+    ) -> Option<T> {
+        let deadline = Instant::now() + timeout;
+        let mut next_heartbeat = Instant::now();
+        while Instant::now() < deadline {
+            if Instant::now() >= next_heartbeat {
+                self.heartbeat().await;
+                next_heartbeat = Instant::now() + Duration::from_millis(100);
+            }
+            if let Some((h, m)) = self.recv(Duration::from_millis(50)).await
+                && let Some(t) = pick(&h, &m)
+            {
+                return Some(t);
+            }
+        }
+        None
+    }
+
+    async fn command(&mut self, command: MavCmd, params: [f32; 7]) -> MavResult {
+        self.command_to(1, command, params).await
+    }
+
+    async fn command_to(&mut self, component: u8, command: MavCmd, p: [f32; 7]) -> MavResult {
+        self.send(MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+            param1: p[0],
+            param2: p[1],
+            param3: p[2],
+            param4: p[3],
+            param5: p[4],
+            param6: p[5],
+            param7: p[6],
+            command,
+            target_system: 1,
+            target_component: component,
+            confirmation: 0,
+        }))
+        .await;
+        self.wait_for(Duration::from_secs(3), |_, m| match m {
+            MavMessage::COMMAND_ACK(a) if a.command == command && a.result != MavResult::MAV_RESULT_IN_PROGRESS => {
+                Some(a.result)
+            }
+            _ => None,
+        })
+        .await
+        .expect("no COMMAND_ACK")
+    }
+
+    /// Uploads `items`, answering each request; returns the ACK result and the request kinds seen.
+    async fn upload(&mut self, items: &[MISSION_ITEM_INT_DATA]) -> (MavMissionResult, Vec<&'static str>) {
+        self.send(MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+            count: items.len() as u16,
+            target_system: 1,
+            target_component: 1,
+            mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+            opaque_id: 0,
+        }))
+        .await;
+        let mut kinds = Vec::new();
+        loop {
+            let next = self
+                .wait_for(Duration::from_secs(3), |_, m| match m {
+                    MavMessage::MISSION_REQUEST(r) => Some(Ok((r.seq, "MISSION_REQUEST"))),
+                    MavMessage::MISSION_REQUEST_INT(r) => Some(Ok((r.seq, "MISSION_REQUEST_INT"))),
+                    MavMessage::MISSION_ACK(a) => Some(Err(a.mavtype)),
+                    _ => None,
+                })
+                .await
+                .expect("upload stalled");
+            match next {
+                Ok((seq, kind)) => {
+                    kinds.push(kind);
+                    let mut item = items[usize::from(seq)].clone();
+                    item.seq = seq;
+                    self.send(MavMessage::MISSION_ITEM_INT(item)).await;
+                }
+                Err(result) => return (result, kinds),
+            }
+        }
+    }
+}
+
+fn item(
+    command: MavCmd,
+    frame: MavFrame,
+    params: [f32; 4],
+    lat_e7: i32,
+    lon_e7: i32,
+    alt_m: f32,
+) -> MISSION_ITEM_INT_DATA {
+    MISSION_ITEM_INT_DATA {
+        param1: params[0],
+        param2: params[1],
+        param3: params[2],
+        param4: params[3],
+        x: lat_e7,
+        y: lon_e7,
+        z: alt_m,
+        seq: 0,
+        command,
+        target_system: 1,
+        target_component: 1,
+        frame,
+        current: 0,
+        autocontinue: 1,
+        mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+    }
+}
+
+/// Takeoff to 10 m, a 20 m square with a shot at each corner, land at home.
+fn square_mission(home: twinspect_sim::geo::Geodetic) -> Vec<MISSION_ITEM_INT_DATA> {
+    let frame = twinspect_sim::geo::Enu::new(home);
+    let at = |e: f64, n: f64| {
+        let g = frame.to_geodetic(&nalgebra::Vector3::new(e, n, 0.0));
+        ((g.lat_deg * 1e7).round() as i32, (g.lon_deg * 1e7).round() as i32)
+    };
+    let rel = MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT;
+    let mis = MavFrame::MAV_FRAME_MISSION;
+    let (hlat, hlon) = at(0.0, 0.0);
+    let mut items = vec![item(MavCmd::MAV_CMD_NAV_TAKEOFF, rel, [0.0, 0.0, 0.0, f32::NAN], hlat, hlon, 10.0)];
+    for (k, (e, n)) in [(20.0, 0.0), (20.0, 20.0), (0.0, 20.0), (0.0, 0.0)].iter().enumerate() {
+        let (lat, lon) = at(*e, *n);
+        items.push(item(MavCmd::MAV_CMD_NAV_WAYPOINT, rel, [0.0, 1.0, 0.0, (90.0 * k as f32) % 360.0], lat, lon, 10.0));
+        items.push(item(MavCmd::MAV_CMD_IMAGE_START_CAPTURE, mis, [0.0, 0.0, 1.0, (k + 1) as f32], 0, 0, 0.0));
+    }
+    items.push(item(MavCmd::MAV_CMD_NAV_LAND, rel, [0.0, 0.0, 0.0, f32::NAN], hlat, hlon, 0.0));
+    items
+}
+
+async fn start(config: SimConfig) -> (twinspect_sim::runner::SimHandle, Gcs) {
+    let sim = SimVehicle::spawn(config, None).await.unwrap();
+    let gcs = Gcs::connect(sim.local_addr).await;
+    (sim, gcs)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn heartbeat_identifies_a_px4_quadrotor_idle_in_auto_loiter() {
+    let (sim, mut gcs) = start(SimConfig::default()).await;
+    let heartbeat = gcs
+        .wait_for(Duration::from_secs(3), |h, m| match m {
+            MavMessage::HEARTBEAT(hb) if h.component_id == 1 => Some(hb.clone()),
+            _ => None,
+        })
+        .await
+        .unwrap();
+    assert_eq!(heartbeat.autopilot, MavAutopilot::MAV_AUTOPILOT_PX4);
+    assert_eq!(heartbeat.mavtype, MavType::MAV_TYPE_QUADROTOR);
+    assert_eq!(heartbeat.base_mode.bits(), 29);
+    assert_eq!(heartbeat.custom_mode, 50_593_792);
+    sim.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_mission_is_uploaded_like_px4_flown_through_every_waypoint_and_landed() {
+    let config = SimConfig { time_scale: 10.0, ..SimConfig::default() };
+    let (sim, mut gcs) = start(config).await;
+    let items = square_mission(sim.home);
+    let (result, kinds) = gcs.upload(&items).await;
+    assert_eq!(result, MavMissionResult::MAV_MISSION_ACCEPTED);
+    assert_eq!(kinds[0], "MISSION_REQUEST", "PX4 asks for item 0 with the legacy request");
+    assert!(kinds[1..].iter().all(|k| *k == "MISSION_REQUEST_INT"));
+
+    // Right after the ACK PX4 has not taken the mission up yet.
+    assert_eq!(
+        gcs.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]).await,
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    let immediate = gcs.command(MavCmd::MAV_CMD_MISSION_START, [0.0; 7]).await;
+    assert_eq!(immediate, MavResult::MAV_RESULT_DENIED);
+    let total = items.len() as u16;
+    gcs.wait_for(Duration::from_secs(5), |_, m| {
+        matches!(m, MavMessage::MISSION_CURRENT(c) if c.total == total).then_some(())
+    })
+    .await
+    .expect("MISSION_CURRENT never reported the new total");
+    assert_eq!(gcs.command(MavCmd::MAV_CMD_MISSION_START, [0.0; 7]).await, MavResult::MAV_RESULT_ACCEPTED);
+
+    let mut current = Vec::new();
+    let mut reached = Vec::new();
+    let mut captured = 0;
+    let landed = gcs
+        .wait_for(Duration::from_secs(60), |_, m| {
+            match m {
+                MavMessage::MISSION_CURRENT(c) if current.last() != Some(&c.seq) => current.push(c.seq),
+                MavMessage::MISSION_ITEM_REACHED(r) => reached.push(r.seq),
+                MavMessage::CAMERA_IMAGE_CAPTURED(_) => captured += 1,
+                MavMessage::HEARTBEAT(h)
+                    if h.mavtype == MavType::MAV_TYPE_QUADROTOR
+                        && !h.base_mode.contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED)
+                        && reached.len() >= 6 =>
+                {
+                    return Some(());
+                }
+                _ => {}
+            }
+            None
+        })
+        .await;
+    assert!(landed.is_some(), "did not land and disarm; current {current:?} reached {reached:?}");
+    // Takeoff, four waypoints (reported as their camera items, as PX4 does), land.
+    assert_eq!(reached, vec![0, 2, 4, 6, 8, 9]);
+    assert!(current.windows(2).all(|w| w[0] < w[1]), "{current:?}");
+    assert_eq!(captured, 4, "one CAMERA_IMAGE_CAPTURED per IMAGE_START_CAPTURE");
+    let truth = *sim.truth.borrow();
+    assert!(truth.landed && !truth.armed);
+    assert!(truth.position_enu_m.xy().norm() < 1.5, "landed {:?} from home", truth.position_enu_m);
+    sim.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn items_px4_rejects_are_refused_with_its_result_codes() {
+    let (sim, mut gcs) = start(SimConfig::default()).await;
+    let rel = MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT;
+    let cases = [
+        (
+            item(MavCmd::MAV_CMD_NAV_LOITER_TURNS, rel, [1.0, 0.0, 5.0, 0.0], 473_977_420, 85_455_940, 10.0),
+            MavMissionResult::MAV_MISSION_UNSUPPORTED,
+        ),
+        (
+            item(MavCmd::MAV_CMD_CONDITION_YAW, MavFrame::MAV_FRAME_MISSION, [90.0, 0.0, 0.0, 0.0], 0, 0, 0.0),
+            MavMissionResult::MAV_MISSION_UNSUPPORTED,
+        ),
+        (
+            item(
+                MavCmd::MAV_CMD_NAV_WAYPOINT,
+                MavFrame::MAV_FRAME_GLOBAL_TERRAIN_ALT,
+                [0.0; 4],
+                473_977_420,
+                85_455_940,
+                10.0,
+            ),
+            MavMissionResult::MAV_MISSION_UNSUPPORTED_FRAME,
+        ),
+    ];
+    for (bad, expected) in cases {
+        let (result, _) = gcs.upload(&[bad]).await;
+        assert_eq!(result, expected);
+    }
+    sim.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn parameters_are_listed_set_and_echoed_with_px4_bytewise_integers() {
+    let (sim, mut gcs) = start(SimConfig::default()).await;
+    gcs.send(MavMessage::PARAM_REQUEST_LIST(PARAM_REQUEST_LIST_DATA { target_system: 1, target_component: 1 })).await;
+    let mut seen = std::collections::BTreeMap::new();
+    let mut count = 0;
+    gcs.wait_for(Duration::from_secs(3), |_, m| {
+        if let MavMessage::PARAM_VALUE(p) = m {
+            count = p.param_count;
+            seen.insert(p.param_index, p.clone());
+        }
+        (count > 0 && seen.len() == usize::from(count)).then_some(())
+    })
+    .await
+    .expect("incomplete parameter list");
+    let dll = seen.values().find(|p| p.param_id.to_str().unwrap().trim_end_matches('\0') == "COM_DL_LOSS_T").unwrap();
+    assert_eq!(dll.param_type, MavParamType::MAV_PARAM_TYPE_INT32);
+    assert_eq!(dll.param_value.to_bits(), 10, "PX4 sends int32 bytewise");
+
+    gcs.send(MavMessage::PARAM_SET(PARAM_SET_DATA {
+        param_value: 2.5,
+        target_system: 1,
+        target_component: 1,
+        param_id: "NAV_ACC_RAD".into(),
+        param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
+    }))
+    .await;
+    let echoed = gcs
+        .wait_for(Duration::from_secs(2), |_, m| match m {
+            MavMessage::PARAM_VALUE(p) if p.param_id.to_str().unwrap().starts_with("NAV_ACC_RAD") => {
+                Some(p.param_value)
+            }
+            _ => None,
+        })
+        .await;
+    assert_eq!(echoed, Some(2.5));
+    sim.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn ardupilot_flavour_reports_arducopter_and_accepts_condition_yaw() {
+    let config = SimConfig { flavour: Flavour::Ardupilot, ..SimConfig::default() };
+    let (sim, mut gcs) = start(config).await;
+    let heartbeat = gcs
+        .wait_for(Duration::from_secs(3), |h, m| match m {
+            MavMessage::HEARTBEAT(hb) if h.component_id == 1 => Some(hb.clone()),
+            _ => None,
+        })
+        .await
+        .unwrap();
+    assert_eq!(heartbeat.autopilot, MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA);
+    let home = item(MavCmd::MAV_CMD_NAV_WAYPOINT, MavFrame::MAV_FRAME_GLOBAL, [0.0; 4], 0, 0, 0.0);
+    let yaw = item(MavCmd::MAV_CMD_CONDITION_YAW, MavFrame::MAV_FRAME_MISSION, [90.0, 0.0, 0.0, 0.0], 0, 0, 0.0);
+    let (result, kinds) = gcs.upload(&[home, yaw]).await;
+    assert_eq!(result, MavMissionResult::MAV_MISSION_ACCEPTED);
+    assert!(kinds.iter().all(|k| *k == "MISSION_REQUEST_INT"));
+    sim.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn arming_without_taking_off_disarms_after_ten_seconds() {
+    let config = SimConfig { time_scale: 20.0, ..SimConfig::default() };
+    let (sim, mut gcs) = start(config).await;
+    assert_eq!(
+        gcs.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]).await,
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    let auto = gcs
+        .wait_for(Duration::from_secs(3), |_, m| match m {
+            MavMessage::STATUSTEXT(t) if t.text.to_str().unwrap_or("").contains("auto disarm") => Some(()),
+            _ => None,
+        })
+        .await;
+    assert!(auto.is_some());
+    assert!(!sim.truth.borrow().armed);
+    sim.shutdown().await;
+}
