@@ -87,7 +87,9 @@ struct Args {
 fn main() -> std::process::ExitCode {
     let args = Args::parse();
     tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "twinspect_sim=info".into()))
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "twinspect_sim=info".into()),
+        )
         .with_writer(std::io::stderr)
         .init();
     match run(args) {
@@ -101,8 +103,10 @@ fn main() -> std::process::ExitCode {
 
 fn config_from(args: &Args) -> anyhow::Result<SimConfig> {
     let mut c = match &args.config {
-        Some(path) => toml::from_str(&std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?)
-            .with_context(|| format!("{}", path.display()))?,
+        Some(path) => {
+            toml::from_str(&std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?)
+                .with_context(|| format!("{}", path.display()))?
+        }
         None => SimConfig::default(),
     };
     if let Some(v) = &args.link {
@@ -112,7 +116,11 @@ fn config_from(args: &Args) -> anyhow::Result<SimConfig> {
         c.flavour = if v == "ardupilot" { Flavour::Ardupilot } else { Flavour::Px4 };
     }
     if let Some(v) = &args.home {
-        let parts: Vec<f64> = v.split(',').map(|p| p.trim().parse::<f64>()).collect::<Result<_, _>>().with_context(|| format!("--home {v}: expected LAT,LON,ALT"))?;
+        let parts: Vec<f64> = v
+            .split(',')
+            .map(|p| p.trim().parse::<f64>())
+            .collect::<Result<_, _>>()
+            .with_context(|| format!("--home {v}: expected LAT,LON,ALT"))?;
         let [lat_deg, lon_deg, alt_amsl_m] = parts[..] else {
             anyhow::bail!("--home {v}: expected three numbers LAT,LON,ALT");
         };

@@ -213,6 +213,9 @@ async fn receive(socket: Arc<UdpSocket>, tx: mpsc::Sender<(SocketAddr, Vec<u8>)>
     }
 }
 
+/// Longest physics step, simulated seconds.
+const SUB_STEP_S: f64 = 0.005;
+
 /// The camera component's state.
 struct CameraState {
     config: crate::config::CameraConfig,
@@ -296,6 +299,7 @@ impl EventLoop {
         let mut tick = tokio::time::interval(Duration::from_millis(2));
         tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
         let mut camera_heartbeat_due = 0.0;
+        let mut simulated = 0.0;
         loop {
             tokio::select! {
                 _ = stop.changed() => break,
@@ -314,13 +318,18 @@ impl EventLoop {
                     self.camera_message(now, source, &message).await;
                 }
             }
-            self.vehicle.step(now);
-            for trigger in self.vehicle.take_triggers() {
-                let latency_s = self.camera.config.trigger_latency_ms / 1e3;
-                self.camera.pending.push((trigger.at_s + latency_s, trigger.sequence));
-            }
-            for trigger in self.expose_due(now) {
-                self.send(CAMERA_COMPONENT, &trigger).await;
+            // Sub-steps of at most 5 ms of simulated time, so physics,
+            // 100 Hz telemetry and exposure times stay exact at any time scale.
+            while simulated < now {
+                simulated = (simulated + SUB_STEP_S).min(now);
+                self.vehicle.step(simulated);
+                for trigger in self.vehicle.take_triggers() {
+                    let latency_s = self.camera.config.trigger_latency_ms / 1e3;
+                    self.camera.pending.push((trigger.at_s + latency_s, trigger.sequence));
+                }
+                for trigger in self.expose_due(simulated) {
+                    self.send(CAMERA_COMPONENT, &trigger).await;
+                }
             }
             while let Ok((captured, frame)) = self.camera.done_rx.try_recv() {
                 self.camera.in_flight -= 1;

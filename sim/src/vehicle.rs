@@ -118,6 +118,8 @@ pub struct Vehicle {
     target_yaw_deg: Option<f64>,
     roi: Option<Vector3<f64>>,
     speed_m_s: f64,
+    /// Speed the trajectory slows to at the current target, from the turn to the next one.
+    corner_speed_m_s: f64,
     gimbal_pitch_deg: f64,
     gimbal_yaw_deg: f64,
     missions: MissionServer,
@@ -200,6 +202,7 @@ impl Vehicle {
             target_yaw_deg: None,
             roi: None,
             speed_m_s,
+            corner_speed_m_s: 0.0,
             gimbal_pitch_deg: 0.0,
             gimbal_yaw_deg: 0.0,
             missions: MissionServer::new(
@@ -808,6 +811,7 @@ impl Vehicle {
                 }
             }
             self.target = Some(target);
+            self.corner_speed_m_s = self.corner_speed(&mission, target);
             let item_yaw = item.param4;
             if item.command == MavCmd::MAV_CMD_NAV_WAYPOINT && self.flavour == Flavour::Px4 && item_yaw.is_finite() {
                 self.target_yaw_deg = Some(f64::from(item_yaw));
@@ -864,19 +868,44 @@ impl Vehicle {
         }
     }
 
+    /// PX4's trajectory generator slows for the turn at a waypoint: little
+    /// for a gentle turn, to a stop for a right angle or more. Modelled as
+    /// `cruise × cos(turn)⁴` (zero beyond 90°), which matches the SITL
+    /// recording's 45° turns at about 1.3 m/s.
+    fn corner_speed(&self, mission: &[MISSION_ITEM_INT_DATA], target: Vector3<f64>) -> f64 {
+        let next = mission
+            .iter()
+            .skip(usize::from(self.mission_seq) + 1)
+            .find(|i| is_positional(i.command) && i.command == MavCmd::MAV_CMD_NAV_WAYPOINT);
+        let Some(next) = next else {
+            return 0.0;
+        };
+        let incoming = (target - self.position).xy();
+        let outgoing = (self.item_position(next) - target).xy();
+        if incoming.norm() < 1e-3 || outgoing.norm() < 1e-3 {
+            return 0.0;
+        }
+        let cos_turn = incoming.normalize().dot(&outgoing.normalize());
+        self.speed_m_s * cos_turn.max(0.0).powi(4)
+    }
+
     /// After a navigation item: run the do-items that follow it, report,
     /// and move on (PX4 reports the last of those do-items as reached).
     fn complete_nav_item(&mut self, now_s: f64, mission: &[MISSION_ITEM_INT_DATA]) {
         let mut reached = self.mission_seq;
         let mut next = usize::from(self.mission_seq) + 1;
         while let Some(item) = mission.get(next) {
-            if is_positional(item.command) || item.command == MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH {
+            if is_positional(item.command) {
                 break;
             }
-            self.run_do_item(now_s, item);
             if self.flavour == Flavour::Px4 {
                 reached = next as u16;
             }
+            if item.command == MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH {
+                // PX4 counts a following RTL as reached with the waypoint and makes it current.
+                break;
+            }
+            self.run_do_item(now_s, item);
             next += 1;
         }
         self.send(MavMessage::MISSION_ITEM_REACHED(MISSION_ITEM_REACHED_DATA { seq: reached }));
@@ -932,11 +961,19 @@ impl Vehicle {
                 }
             }
             Mode::ReturnToLaunch => {
+                let distance = self.position.xy().norm();
                 let return_alt = match self.flavour {
-                    Flavour::Px4 => self.param("RTL_RETURN_ALT", 60.0),
+                    // PX4's return cone: close to home the return altitude
+                    // shrinks to distance / tan(RTL_CONE_ANG), but never below
+                    // RTL_DESCEND_ALT.
+                    Flavour::Px4 => {
+                        let ceiling = self.param("RTL_RETURN_ALT", 60.0);
+                        let cone_deg = self.param("RTL_CONE_ANG", 45.0);
+                        let cone = if cone_deg > 0.0 { distance / cone_deg.to_radians().tan() } else { ceiling };
+                        cone.max(self.param("RTL_DESCEND_ALT", 30.0)).min(ceiling)
+                    }
                     Flavour::Ardupilot => self.param("RTL_ALT", 1500.0) / 100.0,
                 };
-                let distance = self.position.xy().norm();
                 match self.rtl_stage {
                     RtlStage::Climb => {
                         let alt = if distance < 5.0 { self.position.z } else { self.position.z.max(return_alt) };
@@ -974,15 +1011,15 @@ impl Vehicle {
         }
         let target = self.target.unwrap_or(self.position);
         let to_target = target - self.position;
-        let accel = self.accel_m_s2();
+        // Jerk-limited trajectories (PX4's MPC_JERK_AUTO) average about half
+        // the peak acceleration.
+        let accel = self.accel_m_s2() / 2.0;
         let horizontal = to_target.xy();
         let distance = horizontal.norm();
         let speed = self.speed_m_s.min(if self.flavour == Flavour::Px4 { 12.0 } else { 20.0 });
-        let desired_h = if distance > 1e-3 {
-            horizontal / distance * speed.min((2.0 * accel * distance).sqrt())
-        } else {
-            horizontal * 0.0
-        };
+        let corner = if self.mode == Mode::Mission { self.corner_speed_m_s.min(speed) } else { 0.0 };
+        let approach = (corner * corner + 2.0 * accel * distance).sqrt();
+        let desired_h = if distance > 1e-3 { horizontal / distance * speed.min(approach) } else { horizontal * 0.0 };
         let landing = self.mode == Mode::Land;
         let desired_v = if landing {
             let slow = if self.position.z < 3.0 { self.param("MPC_LAND_SPEED", 0.7) } else { self.descent_rate_m_s() };

@@ -384,3 +384,130 @@ async fn arming_without_taking_off_disarms_after_ten_seconds() {
     assert!(!sim.truth.borrow().armed);
     sim.shutdown().await;
 }
+
+/// The real PX4 SITL recordings, beside the repository.
+fn px4_recording(name: &str) -> (Vec<twinspect_sim::tlog::TlogRecord>, serde_json::Value) {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/px4-sitl");
+    let tlog = dir.join(format!("{name}.tlog"));
+    let bytes = std::fs::read(&tlog).unwrap_or_else(|e| panic!("{} is needed for this test: {e}", tlog.display()));
+    let facts: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("facts.json")).unwrap()).unwrap();
+    (twinspect_sim::tlog::read_tlog(&bytes), facts[name].clone())
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_recorded_px4_mission_flies_in_the_simulator_with_the_same_handshake_progress_and_rates() {
+    let (records, facts) = px4_recording("companion-orbit-mission");
+    // The items the companion uploaded, in order.
+    let mut items: Vec<MISSION_ITEM_INT_DATA> = Vec::new();
+    for r in &records {
+        if let Some((h, MavMessage::MISSION_ITEM_INT(i))) = &r.message
+            && h.component_id == 191
+            && usize::from(i.seq) == items.len()
+        {
+            items.push(i.clone());
+        }
+    }
+    assert_eq!(items.len(), facts["mission_upload"]["n_items"].as_u64().unwrap() as usize);
+    // Telemetry rates of the real vehicle over the recording.
+    let vehicle: Vec<_> = records.iter().filter(|r| r.system_id == 1 && r.component_id == 1).collect();
+    let span_s = (vehicle.last().unwrap().time_utc_us - vehicle[0].time_utc_us) as f64 / 1e6;
+    let core = [
+        ("ATTITUDE", ATTITUDE_DATA_ID),
+        ("ATTITUDE_QUATERNION", 31),
+        ("GLOBAL_POSITION_INT", 33),
+        ("LOCAL_POSITION_NED", 32),
+        ("GPS_RAW_INT", 24),
+        ("SYS_STATUS", 1),
+        ("EXTENDED_SYS_STATE", 245),
+        ("HEARTBEAT", 0),
+        ("SYSTEM_TIME", 2),
+    ];
+    let recorded_hz = |id: u32| vehicle.iter().filter(|r| r.message_id == id).count() as f64 / span_s;
+
+    let home = &facts["home"];
+    let config = SimConfig {
+        time_scale: 8.0,
+        home: Some(twinspect_sim::geo::Geodetic {
+            lat_deg: home["lat"].as_f64().unwrap(),
+            lon_deg: home["lon"].as_f64().unwrap(),
+            alt_amsl_m: home["alt_amsl"].as_f64().unwrap(),
+        }),
+        ..SimConfig::default()
+    };
+    let scale = config.time_scale;
+    let (sim, mut gcs) = start(config).await;
+    let (result, kinds) = gcs.upload(&items).await;
+    assert_eq!(result, MavMissionResult::MAV_MISSION_ACCEPTED);
+    let count = |k: &str| kinds.iter().filter(|x| **x == k).count() as u64;
+    assert_eq!(count("MISSION_REQUEST"), facts["mission_upload"]["request_types"]["MISSION_REQUEST"].as_u64().unwrap());
+    assert_eq!(
+        count("MISSION_REQUEST_INT"),
+        facts["mission_upload"]["request_types"]["MISSION_REQUEST_INT"].as_u64().unwrap()
+    );
+
+    // Rates on the ground, before arming, as the recording's README measured them.
+    let mut counts = std::collections::HashMap::new();
+    let window = Duration::from_secs(2);
+    let started = Instant::now();
+    while started.elapsed() < window {
+        if let Some((h, m)) = gcs.recv(Duration::from_millis(20)).await
+            && h.component_id == 1
+        {
+            *counts.entry(mavlink::Message::message_id(&m)).or_insert(0usize) += 1;
+        }
+    }
+    let sim_s = started.elapsed().as_secs_f64() * scale;
+    for (name, id) in core {
+        let ours = *counts.get(&id).unwrap_or(&0) as f64 / sim_s;
+        let theirs = recorded_hz(id);
+        eprintln!("{name:<22} simulator {ours:6.1} Hz   PX4 {theirs:6.1} Hz");
+        assert!(ours > 0.6 * theirs && ours < 1.6 * theirs, "{name}: simulator {ours:.1} Hz, PX4 {theirs:.1} Hz");
+    }
+
+    assert_eq!(
+        gcs.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]).await,
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    assert_eq!(gcs.command(MavCmd::MAV_CMD_MISSION_START, [0.0; 7]).await, MavResult::MAV_RESULT_ACCEPTED);
+    let mut reached: Vec<(f64, u16)> = Vec::new();
+    let mut current: Vec<u16> = Vec::new();
+    let mut captured = 0;
+    let begin = Instant::now();
+    let done = gcs
+        .wait_for(Duration::from_secs(60), |h, m| {
+            match m {
+                MavMessage::MISSION_ITEM_REACHED(r) if reached.last().map(|x| x.1) != Some(r.seq) => {
+                    reached.push((begin.elapsed().as_secs_f64() * scale, r.seq))
+                }
+                MavMessage::MISSION_CURRENT(c) if current.last() != Some(&c.seq) => current.push(c.seq),
+                MavMessage::CAMERA_IMAGE_CAPTURED(_) => captured += 1,
+                MavMessage::HEARTBEAT(hb)
+                    if h.component_id == 1
+                        && !hb.base_mode.contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED)
+                        && !reached.is_empty() =>
+                {
+                    return Some(());
+                }
+                _ => {}
+            }
+            None
+        })
+        .await;
+    assert!(done.is_some(), "never landed: reached {reached:?}");
+    let recorded_reached: Vec<u16> =
+        facts["flight"]["items_reached"].as_array().unwrap().iter().map(|p| p[1].as_u64().unwrap() as u16).collect();
+    let recorded_current: Vec<u16> =
+        facts["flight"]["mission_current"].as_array().unwrap().iter().map(|p| p[1].as_u64().unwrap() as u16).collect();
+    assert_eq!(reached.iter().map(|r| r.1).collect::<Vec<_>>(), recorded_reached);
+    assert_eq!(current, recorded_current);
+    assert_eq!(captured, facts["flight"]["camera_msgs"]["CAMERA_IMAGE_CAPTURED"].as_u64().unwrap());
+    // Mission timing within 40 % of the real flight, first to last item.
+    let real = facts["flight"]["items_reached"].as_array().unwrap();
+    let real_span = real.last().unwrap()[0].as_f64().unwrap() - real[0][0].as_f64().unwrap();
+    let ours = reached.last().unwrap().0 - reached[0].0;
+    eprintln!("first to last item reached: simulator {ours:.1} s, PX4 {real_span:.1} s");
+    assert!((ours / real_span - 1.0).abs() < 0.4, "simulator {ours:.1} s, PX4 {real_span:.1} s");
+    sim.shutdown().await;
+}
+
+const ATTITUDE_DATA_ID: u32 = 30;
