@@ -923,7 +923,8 @@ impl Vehicle {
             MAV_CMD_IMAGE_START_CAPTURE => self
                 .triggers
                 .push(TriggerRequest { at_s: now_s, sequence: (item.param4 > 0.0).then_some(item.param4 as u32) }),
-            MAV_CMD_DO_DIGICAM_CONTROL if (item.x - 1).abs() <= 1 || item.x == 1 => {
+            MAV_CMD_DO_DIGICAM_CONTROL if item.x == 1 => {
+                // param 5 (x in a mission-frame item) = 1: shoot.
                 self.triggers.push(TriggerRequest { at_s: now_s, sequence: None })
             }
             MAV_CMD_CONDITION_YAW => self.target_yaw_deg = Some(f64::from(item.param1)),
@@ -990,7 +991,8 @@ impl Vehicle {
                         }
                     }
                     RtlStage::Descend => {
-                        self.enter(now_s, Mode::Land);
+                        // PX4 lands inside RTL: the mode stays AUTO.RTL until touchdown.
+                        self.target = Some(Vector3::new(0.0, 0.0, 0.0));
                     }
                 }
             }
@@ -1020,7 +1022,7 @@ impl Vehicle {
         let corner = if self.mode == Mode::Mission { self.corner_speed_m_s.min(speed) } else { 0.0 };
         let approach = (corner * corner + 2.0 * accel * distance).sqrt();
         let desired_h = if distance > 1e-3 { horizontal / distance * speed.min(approach) } else { horizontal * 0.0 };
-        let landing = self.mode == Mode::Land;
+        let landing = self.mode == Mode::Land || (self.mode == Mode::ReturnToLaunch && self.rtl_stage == RtlStage::Descend);
         let desired_v = if landing {
             let slow = if self.position.z < 3.0 { self.param("MPC_LAND_SPEED", 0.7) } else { self.descent_rate_m_s() };
             -slow
@@ -1073,7 +1075,7 @@ impl Vehicle {
             if self.airborne && landing {
                 self.airborne = false;
                 self.landed_at_s = Some(now_s);
-                if self.mode == Mode::Land && self.mission_state == MissionState::MISSION_STATE_ACTIVE {
+                if self.mission_state == MissionState::MISSION_STATE_ACTIVE {
                     self.mission_state = MissionState::MISSION_STATE_COMPLETE;
                 }
                 self.mode = Mode::Hold;

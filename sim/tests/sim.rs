@@ -511,3 +511,70 @@ async fn the_recorded_px4_mission_flies_in_the_simulator_with_the_same_handshake
 }
 
 const ATTITUDE_DATA_ID: u32 = 30;
+
+async fn set_param(gcs: &mut Gcs, name: &str, wire: f32, kind: MavParamType) {
+    gcs.send(MavMessage::PARAM_SET(PARAM_SET_DATA {
+        param_value: wire,
+        target_system: 1,
+        target_component: 1,
+        param_id: name.into(),
+        param_type: kind,
+    }))
+    .await;
+    gcs.wait_for(Duration::from_secs(2), |_, m| {
+        matches!(m, MavMessage::PARAM_VALUE(p) if p.param_id.to_str().unwrap().starts_with(name)).then_some(())
+    })
+    .await
+    .expect("no PARAM_VALUE echo");
+}
+
+async fn take_off(gcs: &mut Gcs, home_alt_amsl_m: f64, climb_m: f32) {
+    assert_eq!(
+        gcs.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]).await,
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    let alt = home_alt_amsl_m as f32 + climb_m;
+    assert_eq!(
+        gcs.command(MavCmd::MAV_CMD_NAV_TAKEOFF, [0.0, 0.0, 0.0, f32::NAN, f32::NAN, f32::NAN, alt]).await,
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+}
+
+fn px4_sub_mode(h: &HEARTBEAT_DATA) -> u32 {
+    h.custom_mode >> 24
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_critical_battery_sends_the_vehicle_home_when_px4_is_told_to() {
+    let mut config = SimConfig { time_scale: 10.0, ..SimConfig::default() };
+    config.battery.initial_fraction = 0.075;
+    let (sim, mut gcs) = start(config).await;
+    set_param(&mut gcs, "COM_LOW_BAT_ACT", f32::from_bits(3), MavParamType::MAV_PARAM_TYPE_INT32).await;
+    take_off(&mut gcs, sim.home.alt_amsl_m, 5.0).await;
+    let rtl = gcs
+        .wait_for(Duration::from_secs(10), |h, m| match m {
+            MavMessage::HEARTBEAT(hb) if h.component_id == 1 && px4_sub_mode(hb) == 5 => Some(()),
+            _ => None,
+        })
+        .await;
+    assert!(rtl.is_some(), "no AUTO.RTL after the battery went critical");
+    sim.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn losing_the_ground_heartbeat_triggers_the_data_link_loss_action() {
+    let config = SimConfig { time_scale: 10.0, ..SimConfig::default() };
+    let (sim, mut gcs) = start(config).await;
+    set_param(&mut gcs, "NAV_DLL_ACT", f32::from_bits(2), MavParamType::MAV_PARAM_TYPE_INT32).await;
+    take_off(&mut gcs, sim.home.alt_amsl_m, 5.0).await;
+    // Stop heartbeating: listen only, for longer than COM_DL_LOSS_T (10 s simulated).
+    let deadline = Instant::now() + Duration::from_secs(4);
+    let mut rtl = false;
+    while Instant::now() < deadline && !rtl {
+        if let Some((h, MavMessage::HEARTBEAT(hb))) = gcs.recv(Duration::from_millis(100)).await {
+            rtl = h.component_id == 1 && px4_sub_mode(&hb) == 5;
+        }
+    }
+    assert!(rtl, "no AUTO.RTL after the data link was lost");
+    sim.shutdown().await;
+}
