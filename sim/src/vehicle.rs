@@ -1022,7 +1022,8 @@ impl Vehicle {
         let corner = if self.mode == Mode::Mission { self.corner_speed_m_s.min(speed) } else { 0.0 };
         let approach = (corner * corner + 2.0 * accel * distance).sqrt();
         let desired_h = if distance > 1e-3 { horizontal / distance * speed.min(approach) } else { horizontal * 0.0 };
-        let landing = self.mode == Mode::Land || (self.mode == Mode::ReturnToLaunch && self.rtl_stage == RtlStage::Descend);
+        let landing =
+            self.mode == Mode::Land || (self.mode == Mode::ReturnToLaunch && self.rtl_stage == RtlStage::Descend);
         let desired_v = if landing {
             let slow = if self.position.z < 3.0 { self.param("MPC_LAND_SPEED", 0.7) } else { self.descent_rate_m_s() };
             -slow

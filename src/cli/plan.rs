@@ -105,6 +105,8 @@ fn print_summary(name: &str, ours: &CoverageReport, baseline: Option<&CoverageRe
     row(&format!("surface with ≥ {} views", ours.min_views_required), &|r| {
         format!("{:.2} %", r.surface_fraction_covered * 100.0)
     });
+    row("  … judged without the GSD goal", &|r| format!("{:.2} %", r.surface_fraction_covered_ignoring_gsd * 100.0));
     row("views per point (min/median)", &|r| format!("{}/{}", r.views_per_point.min, r.views_per_point.median));
+    row("shortest shot interval (s)", &|r| format!("{:.2}", r.shortest_shot_interval_s));
     row("worst point's best GSD (cm/px)", &|r| format!("{:.3}", r.max_gsd_cm_px));
 }

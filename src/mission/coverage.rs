@@ -47,8 +47,14 @@ pub struct CoverageReport {
     pub min_views_required: u32,
     /// Usable views per point.
     pub views_per_point: ViewStats,
+    /// The same fraction when views are judged by frame and incidence only,
+    /// at any resolution: what the plan would cover with a coarser GSD goal.
+    pub surface_fraction_covered_ignoring_gsd: f64,
     /// Fraction of the surface no image sees at all, at any resolution.
     pub unseen_fraction: f64,
+    /// Shortest time between two shots along a ring at the planned speed,
+    /// seconds; below `camera.min_trigger_interval_s` the camera misses shots.
+    pub shortest_shot_interval_s: f64,
     /// Images in the plan.
     pub image_count: usize,
     /// Path length over all sorties, metres.
@@ -74,6 +80,8 @@ pub struct PointCoverage {
     pub sample: SurfaceSample,
     /// Usable views.
     pub views: u32,
+    /// Views in frame and within the incidence limit, at any GSD.
+    pub views_any_gsd: u32,
     /// Finest GSD of any image that sees it (ignoring the GSD goal), m/px.
     pub best_gsd_m_px: f64,
 }
@@ -91,6 +99,19 @@ pub fn analyse(plan: &MissionPlan, sample_count: usize) -> (CoverageReport, Vec<
     );
     let n = points.len().max(1) as f64;
     let covered = points.iter().filter(|p| p.views >= spec.min_views).count() as f64;
+    let covered_any_gsd = points.iter().filter(|p| p.views_any_gsd >= spec.min_views).count() as f64;
+    let shortest_shot_interval_s = plan
+        .rings
+        .iter()
+        .flat_map(|ring| {
+            plan.captures[ring.first_capture..ring.first_capture + ring.capture_count].windows(2).map(move |w| {
+                let spacing = (nalgebra::Vector3::from(w[1].position_enu_m)
+                    - nalgebra::Vector3::from(w[0].position_enu_m))
+                .norm();
+                spacing / ring.speed_m_s
+            })
+        })
+        .fold(f64::INFINITY, f64::min);
     let unseen = points.iter().filter(|p| !p.best_gsd_m_px.is_finite()).count() as f64;
     let mut views: Vec<u32> = points.iter().map(|p| p.views).collect();
     views.sort_unstable();
@@ -104,7 +125,9 @@ pub fn analyse(plan: &MissionPlan, sample_count: usize) -> (CoverageReport, Vec<
             median: views.get(views.len() / 2).copied().unwrap_or(0),
             mean: views.iter().map(|&v| f64::from(v)).sum::<f64>() / n,
         },
+        surface_fraction_covered_ignoring_gsd: covered_any_gsd / n,
         unseen_fraction: unseen / n,
+        shortest_shot_interval_s,
         image_count: plan.captures.len(),
         path_length_m: plan.path_length_m(),
         flight_time_s: plan.flight_time_s(),
@@ -135,6 +158,7 @@ pub fn analyse_captures(
         .into_par_iter()
         .map(|sample| {
             let mut views = 0;
+            let mut views_any_gsd = 0;
             let mut best_gsd_m_px = f64::INFINITY;
             for pose in &poses {
                 let to_camera = pose.translation.vector - sample.position_m;
@@ -147,11 +171,14 @@ pub fn analyse_captures(
                 };
                 let gsd = camera.gsd_m_per_px(hit.depth_m);
                 best_gsd_m_px = best_gsd_m_px.min(gsd);
-                if facing / to_camera.norm() >= cos_limit && gsd <= gsd_limit {
-                    views += 1;
+                if facing / to_camera.norm() >= cos_limit {
+                    views_any_gsd += 1;
+                    if gsd <= gsd_limit {
+                        views += 1;
+                    }
                 }
             }
-            PointCoverage { sample, views, best_gsd_m_px }
+            PointCoverage { sample, views, views_any_gsd, best_gsd_m_px }
         })
         .collect()
 }
