@@ -418,3 +418,54 @@ fn the_spot_mesh_from_shared_data_loads_with_its_texture_when_present() {
     let depth = scene.render_depth(&camera, &pose);
     assert!(depth.part_index.iter().filter(|p| p.is_some()).count() > 1000, "spot should fill the view");
 }
+
+#[test]
+fn each_sim_mission_spec_has_its_scene_origin_and_camera_and_bounds_its_structure() {
+    let missions = Path::new(env!("CARGO_MANIFEST_DIR")).join("../missions");
+    for name in BUILTIN_SCENES {
+        let path = missions.join(format!("sim-{name}.toml"));
+        let spec: toml::Table = toml::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+        let num = |v: &toml::Value| v.as_float().or_else(|| v.as_integer().map(|i| i as f64)).unwrap();
+        let structure = spec["structure"].as_table().unwrap();
+        let origin = structure["origin"].as_table().unwrap();
+        let truth = ChangeTruth::builtin(name).unwrap();
+        let o = truth.reference.origin();
+        assert_eq!(
+            [num(&origin["lat_deg"]), num(&origin["lon_deg"]), num(&origin["alt_amsl_m"])],
+            [o.lat_deg, o.lon_deg, o.alt_amsl_m],
+            "{name}: mission origin differs from the scene's"
+        );
+        let camera = spec["camera"].as_table().unwrap();
+        let from_spec = CameraIntrinsics::from_sensor(
+            camera["image_width_px"].as_integer().unwrap() as u32,
+            camera["image_height_px"].as_integer().unwrap() as u32,
+            num(&camera["sensor_width_mm"]),
+            num(&camera["sensor_height_mm"]),
+            num(&camera["focal_length_mm"]),
+        );
+        assert_eq!(from_spec, CameraIntrinsics::sim_default(), "{name}: mission camera is not the render camera");
+        let clearance_m = structure.get("clearance_m").map_or(0.0, num);
+        let height_m = num(&structure["height_m"]) + clearance_m;
+        let inside = |p: &Point3<f64>| -> bool {
+            if p.z > height_m + 1e-9 {
+                return false;
+            }
+            match structure["shape"].as_str().unwrap() {
+                "cylinder" => p.x.hypot(p.y) <= num(&structure["radius_m"]) + clearance_m + 1e-9,
+                "box" => {
+                    // Length along the heading (clockwise from north), width across it.
+                    let yaw = structure.get("yaw_deg").map_or(0.0, num).to_radians();
+                    let along = p.x * yaw.sin() + p.y * yaw.cos();
+                    let across = p.x * yaw.cos() - p.y * yaw.sin();
+                    along.abs() <= num(&structure["length_m"]) / 2.0 + clearance_m + 1e-9
+                        && across.abs() <= num(&structure["width_m"]) / 2.0 + clearance_m + 1e-9
+                }
+                other => panic!("{name}: unexpected shape {other}"),
+            }
+        };
+        for scene in [&truth.reference, &truth.damaged] {
+            let outside = scene.mesh().positions.iter().filter(|p| !inside(p)).count();
+            assert_eq!(outside, 0, "{name} {:?}: {outside} vertices outside the mission's shape", scene.variant());
+        }
+    }
+}
