@@ -114,6 +114,7 @@ impl Scene {
         let n = options.supersampling.clamp(1, 16);
         let sun = options.sun_direction_enu();
         let samples = f64::from(n * n);
+        let footprint_per_m = 1.0 / (intrinsics.fx_px.max(intrinsics.fy_px) * f64::from(n));
         bytes.par_chunks_mut((3 * w).max(1)).enumerate().for_each(|(row, line)| {
             for column in 0..w {
                 let mut sum = [0.0; 3];
@@ -122,7 +123,7 @@ impl Scene {
                         let u = column as f64 + (f64::from(sx) + 0.5) / f64::from(n);
                         let v = row as f64 + (f64::from(sy) + 0.5) / f64::from(n);
                         let (origin, dir) = camera_ray(intrinsics, world_from_camera, u, v);
-                        let c = self.shade(&origin, &dir, &sun, options);
+                        let c = self.shade(&origin, &dir, &sun, options, footprint_per_m);
                         for k in 0..3 {
                             sum[k] += c[k];
                         }
@@ -162,7 +163,15 @@ impl Scene {
     }
 
     /// Linear radiance along one ray.
-    fn shade(&self, origin: &Point3<f64>, dir: &Vector3<f64>, sun: &Vector3<f64>, o: &RenderOptions) -> [f64; 3] {
+    /// `footprint_per_m`: width of the sample's footprint per metre of distance (1 / (fx · n)).
+    fn shade(
+        &self,
+        origin: &Point3<f64>,
+        dir: &Vector3<f64>,
+        sun: &Vector3<f64>,
+        o: &RenderOptions,
+        footprint_per_m: f64,
+    ) -> [f64; 3] {
         let Some((hit, triangle)) = self.trace(origin, dir, o.max_distance_m) else {
             return sky_linear(dir);
         };
@@ -173,9 +182,9 @@ impl Scene {
                     let w0 = 1.0 - tri.u - tri.v;
                     [0, 1].map(|k| w0 * uv[0][k] + tri.u * uv[1][k] + tri.v * uv[2][k])
                 });
-                part.material.albedo(&(part.part_from_world * hit.point), uv)
+                part.material.albedo(&(part.part_from_world * hit.point), uv, hit.distance_m * footprint_per_m)
             }
-            _ => self.ground.albedo(&hit.point, None),
+            _ => self.ground.albedo(&hit.point, None, hit.distance_m * footprint_per_m),
         };
         let n = hit.normal;
         let cos_sun = n.dot(sun).max(0.0);

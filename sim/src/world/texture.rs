@@ -102,20 +102,22 @@ pub struct Material {
 }
 
 impl Material {
-    /// Albedo (linear RGB) at a point in the part's frame, with mesh UVs when the part has them.
-    pub fn albedo(&self, p_part: &Point3<f64>, uv: Option<[f64; 2]>) -> [f64; 3] {
+    /// Albedo (linear RGB) at a point in the part's frame, with mesh UVs when
+    /// the part has them, for a sample covering `footprint_m` of surface
+    /// (noise octaves finer than the footprint are left out; 0 keeps them all).
+    pub fn albedo(&self, p_part: &Point3<f64>, uv: Option<[f64; 2]>, footprint_m: f64) -> [f64; 3] {
         let base = self.base_linear;
         match &self.pattern {
             Pattern::Plain => base,
             Pattern::Noise { scale_m, amplitude, octaves, seed } => {
-                let n = fbm(p_part, *scale_m, *octaves, *seed);
+                let n = fbm_band_limited(p_part, *scale_m, *octaves, *seed, footprint_m);
                 scale(base, 1.0 + amplitude * (n - 0.5))
             }
             Pattern::Checker { scale_m, contrast, seed } => {
                 let cell = (p_part.coords / *scale_m).map(f64::floor);
                 let odd = ((cell.x + cell.y + cell.z) as i64).rem_euclid(2) == 1;
                 let level = if odd { 1.0 + contrast / 2.0 } else { 1.0 - contrast / 2.0 };
-                let fine = fbm(p_part, scale_m / 4.0, 2, *seed);
+                let fine = fbm_band_limited(p_part, scale_m / 4.0, 2, *seed, footprint_m);
                 scale(base, level * (0.85 + 0.3 * fine))
             }
             Pattern::Image(texture) => match uv {
@@ -145,16 +147,30 @@ pub fn linear_to_srgb(c: f64) -> f64 {
 
 /// Fractal value noise in [0, 1] at `p` with coarsest cells of `scale_m`.
 pub fn fbm(p: &Point3<f64>, scale_m: f64, octaves: u32, seed: u64) -> f64 {
+    fbm_band_limited(p, scale_m, octaves, seed, 0.0)
+}
+
+/// [`fbm`] without the octaves whose cells are smaller than `footprint_m`
+/// (one pixel's footprint): they would only alias, and skipping them is
+/// what keeps far ground cheap. A skipped octave contributes its mean (½),
+/// so brightness and contrast of the coarse octaves do not jump where the
+/// octave count changes with distance.
+pub fn fbm_band_limited(p: &Point3<f64>, scale_m: f64, octaves: u32, seed: u64, footprint_m: f64) -> f64 {
     let mut sum = 0.0;
     let mut weight = 0.5;
     let mut total = 0.0;
-    let mut frequency = 1.0 / scale_m.max(1e-6);
+    let mut cell_m = scale_m.max(1e-6);
     for octave in 0..octaves.max(1) {
-        let q = p.coords * frequency;
-        sum += weight * value_noise(q.x, q.y, q.z, seed.wrapping_add(u64::from(octave).wrapping_mul(0x9E37)));
+        let value = if octave == 0 || cell_m >= footprint_m {
+            let q = p.coords / cell_m;
+            value_noise(q.x, q.y, q.z, seed.wrapping_add(u64::from(octave).wrapping_mul(0x9E37)))
+        } else {
+            0.5
+        };
+        sum += weight * value;
         total += weight;
         weight *= 0.5;
-        frequency *= 2.0;
+        cell_m /= 2.0;
     }
     sum / total
 }
