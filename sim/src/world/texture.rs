@@ -234,6 +234,23 @@ mod tests {
     }
 
     #[test]
+    fn band_limited_noise_drops_fine_octaves_but_keeps_its_mean() {
+        let points: Vec<Point3<f64>> =
+            (0..4000).map(|i| Point3::new(i as f64 * 0.0137, (i % 53) as f64 * 0.031, (i % 7) as f64 * 0.11)).collect();
+        let stats = |footprint_m: f64| {
+            let v: Vec<f64> = points.iter().map(|p| fbm_band_limited(p, 1.0, 6, 4, footprint_m)).collect();
+            let mean = v.iter().sum::<f64>() / v.len() as f64;
+            let var = v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / v.len() as f64;
+            (mean, var.sqrt())
+        };
+        assert_eq!(fbm_band_limited(&points[5], 1.0, 6, 4, 0.0), fbm(&points[5], 1.0, 6, 4));
+        let (fine_mean, fine_std) = stats(0.0);
+        let (coarse_mean, coarse_std) = stats(0.4);
+        assert!((fine_mean - coarse_mean).abs() < 0.02, "means {fine_mean} and {coarse_mean}");
+        assert!(coarse_std < fine_std && coarse_std > 0.5 * fine_std);
+    }
+
+    #[test]
     fn srgb_round_trips_within_a_millionth() {
         for i in 0..=100 {
             let c = i as f64 / 100.0;
