@@ -38,7 +38,7 @@ def check(name, ok, detail=""):
 
 def start_sim(binary, image_dir):
     proc = subprocess.Popen(
-        [binary, "--link", "udpin:127.0.0.1:0", "--time-scale", str(TIME_SCALE), "--image-dir", image_dir, "--scene", "tower"],
+        [binary, "--link", "udpin:127.0.0.1:0", "--time-scale", str(TIME_SCALE), "--image-dir", image_dir, "--scene", "tower"] + sys.argv[2:],
         stderr=subprocess.PIPE,
         text=True,
     )
@@ -47,7 +47,7 @@ def start_sim(binary, image_dir):
         line = proc.stderr.readline()
         m = re.search(r"vehicle on (127\.0\.0\.1:\d+)", line)
         if m:
-            threading.Thread(target=lambda: [None for _ in proc.stderr], daemon=True).start()
+            threading.Thread(target=lambda: [sys.stderr.write("sim: " + l) for l in proc.stderr], daemon=True).start()
             return proc, m.group(1)
     proc.kill()
     raise SystemExit("simulator did not report its address")
@@ -134,11 +134,14 @@ def main():
 
         rel = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
         mis = mavlink.MAV_FRAME_MISSION
-        items = [(mavlink.MAV_CMD_NAV_TAKEOFF, rel, (0, 0, 0, float("nan")), home[0], home[1], 12.0)]
+        items = [(mavlink.MAV_CMD_NAV_TAKEOFF, rel, (0, 0, 0, float("nan")), home[0], home[1], 6.0)]
+        # The simulator starts 15 m south of the scene origin: look at the tower.
+        tower = (0.0, 15.0)
         corners = [(0, 25), (15, 25), (15, 10)]
         for k, (e, n) in enumerate(corners):
             lat, lon = offset(home, e, n)
-            items.append((mavlink.MAV_CMD_NAV_WAYPOINT, rel, (0, 1.0, 0, 0.0), lat, lon, 12.0))
+            yaw = math.degrees(math.atan2(tower[0] - e, tower[1] - n)) % 360
+            items.append((mavlink.MAV_CMD_NAV_WAYPOINT, rel, (0, 1.0, 0, yaw), lat, lon, 6.0))
             items.append((mavlink.MAV_CMD_IMAGE_START_CAPTURE, mis, (0, 0, 1, k + 1), 0, 0, 0.0))
         items.append((mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH, mis, (0, 0, 0, 0), 0, 0, 0.0))
         check("mission upload accepted", upload(conn, items) == mavlink.MAV_MISSION_ACCEPTED)
@@ -168,6 +171,12 @@ def main():
                     and not (m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED):
                 landed = True
                 break
+        # Renders may still be finishing when the vehicle lands.
+        while len(captures) < len(corners):
+            m = wait(conn, "CAMERA_IMAGE_CAPTURED", 5)
+            if m is None:
+                break
+            captures.append(m)
         waypoint_seqs = [s for s, it in enumerate(items) if it[0] == mavlink.MAV_CMD_NAV_WAYPOINT]
         check("MISSION_CURRENT passes through every waypoint in order",
               all(s in seen for s in waypoint_seqs) and seen == sorted(seen), str(seen))

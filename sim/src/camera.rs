@@ -21,41 +21,14 @@ use crate::config::CameraConfig;
 use crate::geo::{Enu, Geodetic};
 use crate::vehicle::Truth;
 
-/// Pinhole intrinsics of a rendered image.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct Intrinsics {
-    /// Width, pixels.
-    pub width_px: u32,
-    /// Height, pixels.
-    pub height_px: u32,
-    /// Focal length along x, pixels.
-    pub fx_px: f64,
-    /// Focal length along y, pixels.
-    pub fy_px: f64,
-    /// Principal point, pixels.
-    pub cx_px: f64,
-    /// Principal point, pixels.
-    pub cy_px: f64,
-}
+/// Pinhole intrinsics of a rendered image (the world's type: OpenCV axes,
+/// pixel centres at +½).
+pub type Intrinsics = crate::world::CameraIntrinsics;
 
-impl Intrinsics {
-    /// Square pixels, centred principal point, from a horizontal field of view.
-    pub fn from_config(c: &CameraConfig) -> Self {
-        let fx = f64::from(c.width_px) / 2.0 / (c.horizontal_fov_deg.to_radians() / 2.0).tan();
-        Intrinsics {
-            width_px: c.width_px,
-            height_px: c.height_px,
-            fx_px: fx,
-            fy_px: fx,
-            cx_px: f64::from(c.width_px) / 2.0,
-            cy_px: f64::from(c.height_px) / 2.0,
-        }
-    }
-
-    /// Focal length in millimetres for a sensor `sensor_width_mm` wide.
-    pub fn focal_length_mm(&self, sensor_width_mm: f64) -> f64 {
-        self.fx_px * sensor_width_mm / f64::from(self.width_px)
-    }
+/// The intrinsics of the configured camera: square pixels, centred principal point.
+pub fn intrinsics_of(c: &CameraConfig) -> Intrinsics {
+    let sensor_height_mm = c.sensor_width_mm * f64::from(c.height_px) / f64::from(c.width_px);
+    Intrinsics::from_sensor(c.width_px, c.height_px, c.sensor_width_mm, sensor_height_mm, c.focal_length_mm)
 }
 
 /// What the camera looks at.
@@ -69,6 +42,23 @@ pub trait SceneView: Send + Sync {
     ) -> image::RgbImage;
     /// The scene's geodetic origin.
     fn origin(&self) -> Geodetic;
+}
+
+impl SceneView for crate::world::Scene {
+    fn render(
+        &self,
+        intrinsics: &Intrinsics,
+        world_from_camera: &Isometry3<f64>,
+        supersampling: u32,
+    ) -> image::RgbImage {
+        let options = crate::world::RenderOptions { supersampling, ..crate::world::RenderOptions::default() };
+        crate::world::Scene::render(self, intrinsics, world_from_camera, &options)
+    }
+
+    fn origin(&self) -> Geodetic {
+        let o = crate::world::Scene::origin(self);
+        Geodetic { lat_deg: o.lat_deg, lon_deg: o.lon_deg, alt_amsl_m: o.alt_amsl_m }
+    }
 }
 
 /// The true camera pose, in the scene's ENU frame (OpenCV camera axes).

@@ -58,10 +58,10 @@ pub struct CameraConfig {
     pub width_px: u32,
     /// Image height, pixels.
     pub height_px: u32,
-    /// Horizontal field of view, degrees.
-    pub horizontal_fov_deg: f64,
-    /// Sensor width reported in CAMERA_INFORMATION, millimetres.
+    /// Sensor width, millimetres (square pixels: the height follows).
     pub sensor_width_mm: f64,
+    /// Lens focal length, millimetres.
+    pub focal_length_mm: f64,
     /// Camera position in the body frame (forward, right, down), metres.
     pub mount_offset_frd_m: [f64; 3],
     /// Delay from the trigger to the middle of the exposure, milliseconds.
@@ -81,8 +81,10 @@ impl Default for CameraConfig {
         CameraConfig {
             width_px: 640,
             height_px: 480,
-            horizontal_fov_deg: 70.0,
-            sensor_width_mm: 6.17,
+            // The world's default camera, which missions/sim-*.toml describe:
+            // 10 µm pixels behind a 4.8 mm lens, fx = 480 px.
+            sensor_width_mm: crate::world::SIM_SENSOR_WIDTH_MM,
+            focal_length_mm: crate::world::SIM_FOCAL_LENGTH_MM,
             mount_offset_frd_m: [0.1, 0.0, 0.05],
             trigger_latency_ms: 30.0,
             failure_probability: 0.0,

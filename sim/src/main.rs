@@ -1,5 +1,7 @@
 //! `twinspect-sim`: run the simulated vehicle from the command line, e.g.
-//! `twinspect-sim --link udpin:127.0.0.1:14540 --scene tower --time-scale 5`.
+//! `twinspect-sim --link udpin:127.0.0.1:14540 --scene tower --time-scale 5`,
+//! or export a scene's change ground truth with
+//! `twinspect-sim truth --scene tower --out DIR`.
 //! Every configuration field is a flag; `--config FILE` reads them all from
 //! TOML (the `SimConfig` fields) and flags given as well override it.
 
@@ -11,11 +13,20 @@ use clap::Parser;
 use twinspect_sim::config::{Flavour, SimConfig};
 use twinspect_sim::geo::Geodetic;
 use twinspect_sim::runner::SimVehicle;
+use twinspect_sim::world::{Scene, Variant};
 
 /// A simulated PX4 (or ArduCopter) quadrotor with a MAVLink camera, speaking real MAVLink over UDP.
 #[derive(Debug, Parser)]
-#[command(name = "twinspect-sim", version, about)]
+#[command(name = "twinspect-sim", version, about, args_conflicts_with_subcommands = true)]
 struct Args {
+    #[command(subcommand)]
+    command: Option<Command>,
+    /// Scene the camera sees: tower, dog, chair, or a scene file (sim/scenes/README.md).
+    #[arg(long)]
+    scene: Option<String>,
+    /// Which variant of the scene: reference or damaged.
+    #[arg(long, value_parser = ["reference", "damaged"])]
+    variant: Option<String>,
     /// Configuration file (TOML with the SimConfig fields); flags override it.
     #[arg(long)]
     config: Option<PathBuf>,
@@ -84,6 +95,19 @@ struct Args {
     battery: Option<f64>,
 }
 
+#[derive(Debug, clap::Subcommand)]
+enum Command {
+    /// Write a scene's ground truth: reference.ply, damaged.ply, the changed parts and truth.json (local ENU metres).
+    Truth {
+        /// tower, dog, chair, or a scene file.
+        #[arg(long)]
+        scene: String,
+        /// Output folder (created if missing).
+        #[arg(long)]
+        out: PathBuf,
+    },
+}
+
 fn main() -> std::process::ExitCode {
     let args = Args::parse();
     tracing_subscriber::fmt()
@@ -111,6 +135,10 @@ fn config_from(args: &Args) -> anyhow::Result<SimConfig> {
     };
     if let Some(v) = &args.link {
         c.link = v.clone();
+    }
+    c.scene = args.scene.clone().or(c.scene);
+    if let Some(v) = &args.variant {
+        c.variant = v.clone();
     }
     if let Some(v) = &args.flavour {
         c.flavour = if v == "ardupilot" { Flavour::Ardupilot } else { Flavour::Px4 };
@@ -161,11 +189,36 @@ fn config_from(args: &Args) -> anyhow::Result<SimConfig> {
     Ok(c)
 }
 
+/// A built-in scene by name, or a scene file.
+fn load_scene(name_or_path: &str, variant: &str) -> anyhow::Result<Scene> {
+    let variant: Variant = variant.parse().map_err(|e| anyhow::anyhow!("--variant {variant}: {e}"))?;
+    let scene = if twinspect_sim::world::BUILTIN_SCENES.contains(&name_or_path) {
+        Scene::builtin(name_or_path, variant)
+    } else {
+        Scene::load(name_or_path, variant)
+    };
+    scene.with_context(|| format!("loading scene {name_or_path}"))
+}
+
 fn run(args: Args) -> anyhow::Result<()> {
+    if let Some(Command::Truth { scene, out }) = &args.command {
+        std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+        let truth = twinspect_sim::world::export_truth(scene, out)?;
+        eprintln!(
+            "twinspect-sim: ground truth of {} written to {} ({} changes)",
+            scene,
+            out.display(),
+            truth.changes.len()
+        );
+        return Ok(());
+    }
     let config = config_from(&args)?;
     let runtime = tokio::runtime::Runtime::new().context("starting the runtime")?;
     runtime.block_on(async move {
-        let scene: Option<Arc<dyn twinspect_sim::camera::SceneView>> = None;
+        let scene: Option<Arc<dyn twinspect_sim::camera::SceneView>> = match &config.scene {
+            Some(name) => Some(Arc::new(load_scene(name, &config.variant)?)),
+            None => None,
+        };
         let sim = SimVehicle::spawn(config, scene).await?;
         eprintln!("twinspect-sim: vehicle on {} (images in {})", sim.local_addr, sim.image_dir.display());
         tokio::signal::ctrl_c().await.context("waiting for Ctrl-C")?;

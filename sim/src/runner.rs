@@ -240,7 +240,7 @@ impl CameraState {
         let origin = scene.as_ref().map(|s| s.origin()).unwrap_or(home);
         let (done_tx, done_rx) = mpsc::unbounded_channel();
         CameraState {
-            intrinsics: Intrinsics::from_config(&config.camera),
+            intrinsics: camera::intrinsics_of(&config.camera),
             config: config.camera.clone(),
             scene,
             scene_frame: Enu::new(origin),
@@ -268,7 +268,7 @@ impl CameraState {
         CAMERA_INFORMATION_DATA {
             time_boot_ms,
             firmware_version: 1,
-            focal_length: self.intrinsics.focal_length_mm(sensor_w) as f32,
+            focal_length: self.config.focal_length_mm as f32,
             sensor_size_h: sensor_w as f32,
             sensor_size_v: sensor_h as f32,
             flags: CameraCapFlags::CAMERA_CAP_FLAGS_CAPTURE_IMAGE,

@@ -578,3 +578,84 @@ async fn losing_the_ground_heartbeat_triggers_the_data_link_loss_action() {
     assert!(rtl, "no AUTO.RTL after the data link was lost");
     sim.shutdown().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn captures_render_the_scene_from_the_true_pose_and_record_it_in_truth_json() {
+    let scene = twinspect_sim::world::Scene::builtin("tower", twinspect_sim::world::Variant::Reference).unwrap();
+    let scene = std::sync::Arc::new(scene);
+    let images = tempfile::tempdir().unwrap();
+    let mut config = SimConfig { time_scale: 8.0, ..SimConfig::default() };
+    config.camera.image_dir = Some(images.path().to_path_buf());
+    let sim = SimVehicle::spawn(config, Some(scene.clone())).await.unwrap();
+    let mut gcs = Gcs::connect(sim.local_addr).await;
+    // Home is 15 m south of the tower; shoot it from the south, east and north.
+    let frame = twinspect_sim::geo::Enu::new(sim.home);
+    let at = |e: f64, n: f64| {
+        let g = frame.to_geodetic(&nalgebra::Vector3::new(e, n, 0.0));
+        ((g.lat_deg * 1e7).round() as i32, (g.lon_deg * 1e7).round() as i32)
+    };
+    let rel = MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT;
+    let mis = MavFrame::MAV_FRAME_MISSION;
+    let (hlat, hlon) = at(0.0, 0.0);
+    let mut items = vec![item(MavCmd::MAV_CMD_NAV_TAKEOFF, rel, [0.0, 0.0, 0.0, f32::NAN], hlat, hlon, 5.0)];
+    for (e, n, yaw) in [(0.0, 7.0, 0.0), (8.0, 15.0, 270.0), (0.0, 23.0, 180.0)] {
+        let (lat, lon) = at(e, n);
+        items.push(item(MavCmd::MAV_CMD_NAV_WAYPOINT, rel, [0.0, 0.5, 0.0, yaw], lat, lon, 5.0));
+        items.push(item(MavCmd::MAV_CMD_IMAGE_START_CAPTURE, mis, [0.0, 0.0, 1.0, 0.0], 0, 0, 0.0));
+    }
+    items.push(item(MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH, mis, [0.0; 4], 0, 0, 0.0));
+    assert_eq!(gcs.upload(&items).await.0, MavMissionResult::MAV_MISSION_ACCEPTED);
+    assert_eq!(
+        gcs.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]).await,
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    let total = items.len() as u16;
+    gcs.wait_for(Duration::from_secs(5), |_, m| {
+        matches!(m, MavMessage::MISSION_CURRENT(c) if c.total == total).then_some(())
+    })
+    .await
+    .unwrap();
+    assert_eq!(gcs.command(MavCmd::MAV_CMD_MISSION_START, [0.0; 7]).await, MavResult::MAV_RESULT_ACCEPTED);
+    let mut captured = Vec::new();
+    gcs.wait_for(Duration::from_secs(40), |_, m| {
+        if let MavMessage::CAMERA_IMAGE_CAPTURED(c) = m {
+            captured.push(c.clone());
+        }
+        (captured.len() == 3).then_some(())
+    })
+    .await
+    .expect("three captures");
+    sim.shutdown().await;
+
+    let truth: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(images.path().join("truth.json")).unwrap()).unwrap();
+    let frames = truth["frames"].as_array().unwrap();
+    assert_eq!(frames.len(), 3);
+    let origin = scene.origin();
+    assert!((truth["origin"]["lat_deg"].as_f64().unwrap() - origin.lat_deg).abs() < 1e-12);
+    for (c, f) in captured.iter().zip(frames) {
+        assert_eq!(c.capture_result, MavBool::MAV_BOOL_TRUE);
+        let path = c.file_url.to_str().unwrap().trim_end_matches('\0').trim_start_matches("file://").to_string();
+        let image = image::open(&path).unwrap().to_rgb8();
+        assert_eq!(image.dimensions(), (640, 480));
+        assert_eq!(f["image_index"].as_i64().unwrap(), i64::from(c.image_index));
+        // The optical axis passes through the tower's vertical axis (the
+        // lattice is open, so a ray may slip between members).
+        let v = |k: &str| {
+            nalgebra::Vector3::new(f[k][0].as_f64().unwrap(), f[k][1].as_f64().unwrap(), f[k][2].as_f64().unwrap())
+        };
+        let centre = v("position_enu_m");
+        let forward = v("forward_enu");
+        let along = -centre.xy().dot(&forward.xy()) / forward.xy().norm_squared();
+        let miss_m = (centre.xy() + forward.xy() * along).norm();
+        assert!(miss_m < 0.5, "frame {} axis passes {miss_m:.2} m from the tower axis", c.image_index);
+        // And the scene's own ray cast along a ray aimed at a leg hits a part.
+        let leg = scene
+            .raycast(&nalgebra::Point3::from(centre), &(nalgebra::Vector3::new(0.0, 0.0, 1.0) - centre).normalize());
+        assert!(leg.is_some());
+        // Right, down, forward are orthonormal and right-handed.
+        assert!((v("right_enu").cross(&v("down_enu")) - v("forward_enu")).norm() < 1e-9);
+        // The camera is about 5 m up, near the planned waypoint.
+        assert!((centre.z - 5.0).abs() < 0.6, "{centre:?}");
+    }
+}
