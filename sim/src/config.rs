@@ -165,6 +165,10 @@ pub struct SimConfig {
     pub gnss: GnssModel,
     /// Camera.
     pub camera: CameraConfig,
+    /// Run the camera component (compid 100); off when an external camera
+    /// (e.g. `twinspect-sim camera`) is attached, and mission shots are then
+    /// forwarded to it as DO_DIGICAM_CONTROL, as PX4 does.
+    pub camera_enabled: bool,
     /// Battery.
     pub battery: BatteryConfig,
     /// Faults on datagrams from the vehicle.
@@ -193,6 +197,7 @@ impl Default for SimConfig {
             variant: "reference".to_string(),
             gnss: GnssModel::default(),
             camera: CameraConfig::default(),
+            camera_enabled: true,
             battery: BatteryConfig::default(),
             faults_out: LinkFaults::default(),
             faults_in: LinkFaults::default(),

@@ -17,6 +17,7 @@
 //! * [`faults`], [`tlog`], [`clock`], [`geo`], [`config`] — the supporting pieces.
 
 pub mod camera;
+pub mod camera_component;
 pub mod clock;
 pub mod config;
 pub mod faults;

@@ -15,12 +15,11 @@ use std::time::Duration;
 
 use mavlink::dialects::ardupilotmega::*;
 use mavlink::{MavHeader, MavlinkVersion, MessageData};
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
 use tokio::net::UdpSocket;
 use tokio::sync::{mpsc, watch};
 
-use crate::camera::{self, Intrinsics, SceneView, TruthFile, TruthFrame};
+use crate::camera::SceneView;
+use crate::camera_component::{CameraComponent, ReportedPosition};
 use crate::clock::SimClock;
 use crate::config::SimConfig;
 use crate::faults::FaultInjector;
@@ -107,12 +106,19 @@ mod tempfile_dir {
     }
 }
 
+/// Who the vehicle talks to.
 enum Peer {
-    /// udpin: answer whoever spoke last.
-    Learned(Option<SocketAddr>),
+    /// udpin: everyone heard from in the last [`PEER_TIMEOUT_S`] (at most
+    /// [`MAX_PEERS`]), with when they were last heard.
+    Learned(Vec<(SocketAddr, f64)>),
     /// udpout: always this address.
     Fixed(SocketAddr),
 }
+
+/// Simulated seconds after which a silent udpin peer is forgotten.
+const PEER_TIMEOUT_S: f64 = 30.0;
+/// Most peers served at once.
+const MAX_PEERS: usize = 8;
 
 /// The simulator.
 pub struct SimVehicle;
@@ -123,7 +129,7 @@ impl SimVehicle {
         let (kind, address) = config.link.split_once(':').ok_or_else(|| SimError::BadLink(config.link.clone()))?;
         let address: SocketAddr = address.parse().map_err(|_| SimError::BadLink(config.link.clone()))?;
         let (socket, peer) = match kind {
-            "udpin" => (UdpSocket::bind(address).await.map_err(io(format!("binding {address}")))?, Peer::Learned(None)),
+            "udpin" => (UdpSocket::bind(address).await.map_err(io(format!("binding {address}")))?, Peer::Learned(Vec::new())),
             "udpout" => {
                 let local: SocketAddr = if address.ip().is_loopback() { "127.0.0.1:0" } else { "0.0.0.0:0" }
                     .parse()
@@ -175,7 +181,7 @@ impl SimVehicle {
             faults_out: FaultInjector::new(config.faults_out.clone(), config.seed.wrapping_mul(31).wrapping_add(7)),
             sequence: [0; 256],
             tlog,
-            camera: CameraState::new(&config, scene, image_dir.clone(), home),
+            camera: config.camera_enabled.then(|| CameraComponent::new(&config, scene, image_dir.clone(), home)),
             truth_tx,
             system_id: config.system_id,
         };
@@ -216,71 +222,6 @@ async fn receive(socket: Arc<UdpSocket>, tx: mpsc::Sender<(SocketAddr, Vec<u8>)>
 /// Longest physics step, simulated seconds.
 const SUB_STEP_S: f64 = 0.005;
 
-/// The camera component's state.
-struct CameraState {
-    config: crate::config::CameraConfig,
-    intrinsics: Intrinsics,
-    scene: Option<Arc<dyn SceneView>>,
-    scene_frame: Enu,
-    vehicle_frame: Enu,
-    image_dir: PathBuf,
-    format: String,
-    next_index: i32,
-    pending: Vec<(f64, Option<u32>)>,
-    captured: Vec<CAMERA_IMAGE_CAPTURED_DATA>,
-    truth: TruthFile,
-    rng: ChaCha8Rng,
-    done_tx: mpsc::UnboundedSender<(CAMERA_IMAGE_CAPTURED_DATA, Option<TruthFrame>)>,
-    done_rx: mpsc::UnboundedReceiver<(CAMERA_IMAGE_CAPTURED_DATA, Option<TruthFrame>)>,
-    in_flight: usize,
-}
-
-impl CameraState {
-    fn new(config: &SimConfig, scene: Option<Arc<dyn SceneView>>, image_dir: PathBuf, home: Geodetic) -> Self {
-        let origin = scene.as_ref().map(|s| s.origin()).unwrap_or(home);
-        let (done_tx, done_rx) = mpsc::unbounded_channel();
-        CameraState {
-            intrinsics: camera::intrinsics_of(&config.camera),
-            config: config.camera.clone(),
-            scene,
-            scene_frame: Enu::new(origin),
-            vehicle_frame: Enu::new(home),
-            image_dir,
-            format: if config.camera.format == "png" { "png".to_string() } else { "jpg".to_string() },
-            next_index: 0,
-            pending: Vec::new(),
-            captured: Vec::new(),
-            truth: TruthFile { origin, frames: Vec::new() },
-            rng: ChaCha8Rng::seed_from_u64(config.seed.wrapping_add(100)),
-            done_tx,
-            done_rx,
-            in_flight: 0,
-        }
-    }
-
-    fn information(&self, time_boot_ms: u32) -> CAMERA_INFORMATION_DATA {
-        let sensor_w = self.config.sensor_width_mm;
-        let sensor_h = sensor_w * f64::from(self.intrinsics.height_px) / f64::from(self.intrinsics.width_px);
-        let mut vendor = [0u8; 32];
-        vendor[..9].copy_from_slice(b"twinspect");
-        let mut model = [0u8; 32];
-        model[..9].copy_from_slice(b"sim-cam-1");
-        CAMERA_INFORMATION_DATA {
-            time_boot_ms,
-            firmware_version: 1,
-            focal_length: self.config.focal_length_mm as f32,
-            sensor_size_h: sensor_w as f32,
-            sensor_size_v: sensor_h as f32,
-            flags: CameraCapFlags::CAMERA_CAP_FLAGS_CAPTURE_IMAGE,
-            resolution_h: self.intrinsics.width_px as u16,
-            resolution_v: self.intrinsics.height_px as u16,
-            vendor_name: vendor,
-            model_name: model,
-            ..CAMERA_INFORMATION_DATA::default()
-        }
-    }
-}
-
 struct EventLoop {
     vehicle: Vehicle,
     socket: Arc<UdpSocket>,
@@ -289,7 +230,7 @@ struct EventLoop {
     faults_out: FaultInjector,
     sequence: [u8; 256],
     tlog: Option<TlogWriter>,
-    camera: CameraState,
+    camera: Option<CameraComponent>,
     truth_tx: watch::Sender<Truth>,
     system_id: u8,
 }
@@ -307,15 +248,24 @@ impl EventLoop {
             }
             let now = self.clock.now_s();
             while let Ok((from, datagram)) = inbound.try_recv() {
-                if let Peer::Learned(peer) = &mut self.peer {
-                    *peer = Some(from);
-                }
+                self.learn_peer(now, from);
                 self.record(&datagram);
+                // Like PX4 with forwarding on, pass every datagram on to the
+                // other peers (a camera node, a second ground station).
+                self.forward(from, &datagram).await;
                 let mut reader = mavlink::MavlinkReader::new(&datagram[..]);
                 while let Ok((header, message)) = reader.read_any_message::<MavMessage>() {
                     let source = (header.system_id as u8, header.component_id);
                     self.vehicle.on_message(now, source, &message);
-                    self.camera_message(now, source, &message).await;
+                    if let (Some(camera), MavMessage::COMMAND_LONG(c)) = (&mut self.camera, &message)
+                        && c.target_component == CAMERA_COMPONENT
+                        && c.target_system == self.system_id
+                    {
+                        let replies = camera.on_command(now, self.clock.time_boot_ms(), source, c);
+                        for reply in replies {
+                            self.send(CAMERA_COMPONENT, &reply).await;
+                        }
+                    }
                 }
             }
             // Sub-steps of at most 5 ms of simulated time, so physics,
@@ -324,200 +274,60 @@ impl EventLoop {
                 simulated = (simulated + SUB_STEP_S).min(now);
                 self.vehicle.step(simulated);
                 for trigger in self.vehicle.take_triggers() {
-                    let latency_s = self.camera.config.trigger_latency_ms / 1e3;
-                    self.camera.pending.push((trigger.at_s + latency_s, trigger.sequence));
-                }
-                for trigger in self.expose_due(simulated) {
-                    self.send(CAMERA_COMPONENT, &trigger).await;
-                }
-            }
-            while let Ok((captured, frame)) = self.camera.done_rx.try_recv() {
-                self.camera.in_flight -= 1;
-                if let Some(frame) = frame {
-                    self.camera.truth.frames.push(frame);
-                    if let Err(e) = self.camera.truth.write(&self.camera.image_dir) {
-                        tracing::warn!("truth.json: {e}");
+                    match &mut self.camera {
+                        Some(camera) => camera.trigger(trigger.at_s),
+                        None => {
+                            // No camera of our own: tell the external one, as PX4 does.
+                            let shoot = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+                                param5: 1.0,
+                                command: MavCmd::MAV_CMD_DO_DIGICAM_CONTROL,
+                                target_system: self.system_id,
+                                target_component: CAMERA_COMPONENT,
+                                ..COMMAND_LONG_DATA::default()
+                            });
+                            self.send(AUTOPILOT_COMPONENT, &shoot).await;
+                        }
                     }
                 }
-                self.camera.captured.push(captured.clone());
-                self.send(CAMERA_COMPONENT, &MavMessage::CAMERA_IMAGE_CAPTURED(captured)).await;
+                let due = self.camera.as_ref().is_some_and(|c| c.exposure_due(simulated));
+                if due {
+                    let truth = self.vehicle.truth();
+                    let reported = match self.vehicle.message_by_id(simulated, GLOBAL_POSITION_INT_DATA::ID) {
+                        Some(MavMessage::GLOBAL_POSITION_INT(g)) => {
+                            ReportedPosition { lat: g.lat, lon: g.lon, alt: g.alt, relative_alt: g.relative_alt }
+                        }
+                        _ => ReportedPosition::default(),
+                    };
+                    let time_utc_us = self.clock.utc_us_at(simulated);
+                    let triggers = self
+                        .camera
+                        .as_mut()
+                        .map(|c| c.expose_due(simulated, time_utc_us, &truth, reported))
+                        .unwrap_or_default();
+                    for trigger in triggers {
+                        self.send(CAMERA_COMPONENT, &trigger).await;
+                    }
+                }
             }
-            if now >= camera_heartbeat_due {
+            let finished = self.camera.as_mut().map(CameraComponent::finished).unwrap_or_default();
+            for message in finished {
+                self.send(CAMERA_COMPONENT, &message).await;
+            }
+            if self.camera.is_some() && now >= camera_heartbeat_due {
                 camera_heartbeat_due = now + 1.0;
-                let heartbeat = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-                    custom_mode: 0,
-                    mavtype: MavType::MAV_TYPE_CAMERA,
-                    autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
-                    base_mode: MavModeFlag::empty(),
-                    system_status: MavState::MAV_STATE_ACTIVE,
-                    mavlink_version: 3,
-                });
-                self.send(CAMERA_COMPONENT, &heartbeat).await;
+                self.send(CAMERA_COMPONENT, &CameraComponent::heartbeat()).await;
             }
             for Outgoing { component, message } in self.vehicle.take_outbox() {
                 self.send(component, &message).await;
             }
             let _ = self.truth_tx.send(self.vehicle.truth());
         }
-        // Let renders in flight finish so every trigger is accounted for.
-        while self.camera.in_flight > 0 {
-            match self.camera.done_rx.recv().await {
-                Some((_, Some(frame))) => {
-                    self.camera.in_flight -= 1;
-                    self.camera.truth.frames.push(frame);
-                }
-                Some(_) => self.camera.in_flight -= 1,
-                None => break,
-            }
-        }
-        if !self.camera.truth.frames.is_empty() {
-            let _ = self.camera.truth.write(&self.camera.image_dir);
+        if let Some(camera) = &mut self.camera {
+            camera.drain().await;
         }
         if let Some(tlog) = &mut self.tlog {
             let _ = tlog.flush();
         }
-    }
-
-    /// Commands and requests addressed to the camera component.
-    async fn camera_message(&mut self, now: f64, from: (u8, u8), message: &MavMessage) {
-        let MavMessage::COMMAND_LONG(c) = message else {
-            return;
-        };
-        if c.target_component != CAMERA_COMPONENT {
-            return;
-        }
-        let result = match c.command {
-            MavCmd::MAV_CMD_IMAGE_START_CAPTURE => {
-                let latency = self.camera.config.trigger_latency_ms / 1e3;
-                let count = c.param3.max(1.0) as u32;
-                let interval = f64::from(c.param2).max(0.0);
-                for k in 0..count.min(1000) {
-                    let sequence = (count == 1 && c.param4 > 0.0).then_some(c.param4 as u32);
-                    self.camera.pending.push((now + latency + interval * f64::from(k), sequence));
-                }
-                MavResult::MAV_RESULT_ACCEPTED
-            }
-            MavCmd::MAV_CMD_REQUEST_MESSAGE => {
-                let id = c.param1 as u32;
-                let time_boot_ms = self.clock.time_boot_ms();
-                let reply = match id {
-                    CAMERA_INFORMATION_DATA::ID => {
-                        Some(MavMessage::CAMERA_INFORMATION(self.camera.information(time_boot_ms)))
-                    }
-                    CAMERA_CAPTURE_STATUS_DATA::ID => {
-                        Some(MavMessage::CAMERA_CAPTURE_STATUS(CAMERA_CAPTURE_STATUS_DATA {
-                            time_boot_ms,
-                            image_interval: 0.0,
-                            recording_time_ms: 0,
-                            available_capacity: 100_000.0,
-                            image_status: u8::from(self.camera.in_flight > 0),
-                            video_status: 0,
-                            image_count: self.camera.captured.len() as i32,
-                            camera_device_id: 0,
-                        }))
-                    }
-                    CAMERA_IMAGE_CAPTURED_DATA::ID => {
-                        let index = c.param2 as i32;
-                        self.camera
-                            .captured
-                            .iter()
-                            .find(|m| m.image_index == index)
-                            .cloned()
-                            .map(MavMessage::CAMERA_IMAGE_CAPTURED)
-                    }
-                    _ => None,
-                };
-                match reply {
-                    Some(m) => {
-                        self.send(CAMERA_COMPONENT, &m).await;
-                        MavResult::MAV_RESULT_ACCEPTED
-                    }
-                    None => MavResult::MAV_RESULT_UNSUPPORTED,
-                }
-            }
-            _ => MavResult::MAV_RESULT_UNSUPPORTED,
-        };
-        let ack = MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
-            command: c.command,
-            result,
-            progress: 0,
-            result_param2: 0,
-            target_system: from.0,
-            target_component: from.1,
-        });
-        self.send(CAMERA_COMPONENT, &ack).await;
-    }
-
-    /// Takes every pending exposure whose time has come: pose now, render off-thread.
-    fn expose_due(&mut self, now: f64) -> Vec<MavMessage> {
-        let mut triggers = Vec::new();
-        let (due, waiting): (Vec<_>, Vec<_>) = self.camera.pending.drain(..).partition(|(t, _)| *t <= now);
-        self.camera.pending = waiting;
-        for (_, _sequence) in due {
-            let index = self.camera.next_index;
-            self.camera.next_index += 1;
-            let truth = self.vehicle.truth();
-            let pose =
-                camera::camera_pose(&truth, &self.camera.config, &self.camera.vehicle_frame, &self.camera.scene_frame);
-            let time_utc_us = self.clock.utc_us_at(now);
-            let time_boot_ms = (now * 1e3) as u32;
-            let estimated = self.vehicle.message_by_id(now, GLOBAL_POSITION_INT_DATA::ID);
-            let (lat, lon, alt, relative_alt) = match estimated {
-                Some(MavMessage::GLOBAL_POSITION_INT(g)) => (g.lat, g.lon, g.alt, g.relative_alt),
-                _ => (0, 0, 0, 0),
-            };
-            let q = camera::ned_from_camera_frd(&pose);
-            let fails = self.camera.config.failure_probability > 0.0
-                && self.camera.rng.random_bool(self.camera.config.failure_probability.min(1.0));
-            let file = camera::image_file_name(index, &self.camera.format);
-            let path = self.camera.image_dir.join(&file);
-            let mut captured = CAMERA_IMAGE_CAPTURED_DATA {
-                time_utc: time_utc_us,
-                time_boot_ms,
-                lat,
-                lon,
-                alt,
-                relative_alt,
-                q: [q.w as f32, q.i as f32, q.j as f32, q.k as f32],
-                image_index: index,
-                camera_id: 0,
-                capture_result: MavBool::MAV_BOOL_FALSE,
-                file_url: "".into(),
-            };
-            // CAMERA_TRIGGER goes out at exposure, the image report when the file exists.
-            let trigger = MavMessage::CAMERA_TRIGGER(CAMERA_TRIGGER_DATA { time_usec: time_utc_us, seq: index as u32 });
-            triggers.push(trigger);
-            let done = self.camera.done_tx.clone();
-            self.camera.in_flight += 1;
-            match (&self.camera.scene, fails) {
-                (Some(scene), false) => {
-                    let scene = scene.clone();
-                    let intrinsics = self.camera.intrinsics;
-                    let supersampling = self.camera.config.supersampling.max(1);
-                    let format = self.camera.format.clone();
-                    let scene_frame = self.camera.scene_frame;
-                    tokio::task::spawn_blocking(move || {
-                        let image = scene.render(&intrinsics, &pose, supersampling);
-                        let frame = match camera::save_image(&image, &path, &format) {
-                            Ok(()) => {
-                                captured.capture_result = MavBool::MAV_BOOL_TRUE;
-                                captured.file_url = format!("file://{}", path.display()).as_str().into();
-                                Some(TruthFrame::new(file, index, time_utc_us, &pose, &scene_frame, &intrinsics))
-                            }
-                            Err(e) => {
-                                tracing::warn!("image {index}: {e}");
-                                None
-                            }
-                        };
-                        let _ = done.send((captured, frame));
-                    });
-                }
-                _ => {
-                    let _ = done.send((captured, None));
-                }
-            }
-        }
-        triggers
     }
 
     /// Encodes, records, mangles (if configured) and sends one message.
@@ -533,20 +343,47 @@ impl EventLoop {
             return;
         }
         self.record(&frame);
-        let destination = match self.peer {
-            Peer::Learned(Some(a)) | Peer::Fixed(a) => a,
-            Peer::Learned(None) => return,
+        let destinations: Vec<SocketAddr> = match &self.peer {
+            Peer::Learned(peers) => peers.iter().map(|(a, _)| *a).collect(),
+            Peer::Fixed(a) => vec![*a],
         };
-        for delivery in self.faults_out.apply(self.clock.now_s(), frame) {
-            if delivery.delay_s <= 0.0 {
-                let _ = self.socket.send_to(&delivery.bytes, destination).await;
-            } else {
-                let socket = self.socket.clone();
-                let wait = self.clock.real_duration(delivery.delay_s);
-                tokio::spawn(async move {
-                    tokio::time::sleep(wait).await;
-                    let _ = socket.send_to(&delivery.bytes, destination).await;
-                });
+        for destination in destinations {
+            for delivery in self.faults_out.apply(self.clock.now_s(), frame.clone()) {
+                self.deliver(destination, delivery);
+            }
+        }
+    }
+
+    fn deliver(&self, destination: SocketAddr, delivery: crate::faults::Delivery) {
+        let socket = self.socket.clone();
+        if delivery.delay_s <= 0.0 {
+            // A full socket buffer drops the datagram, as a radio would.
+            let _ = socket.try_send_to(&delivery.bytes, destination);
+        } else {
+            let wait = self.clock.real_duration(delivery.delay_s);
+            tokio::spawn(async move {
+                tokio::time::sleep(wait).await;
+                let _ = socket.send_to(&delivery.bytes, destination).await;
+            });
+        }
+    }
+
+    fn learn_peer(&mut self, now: f64, from: SocketAddr) {
+        if let Peer::Learned(peers) = &mut self.peer {
+            peers.retain(|(_, seen)| now - *seen < PEER_TIMEOUT_S);
+            if let Some(entry) = peers.iter_mut().find(|(a, _)| *a == from) {
+                entry.1 = now;
+            } else if peers.len() < MAX_PEERS {
+                peers.push((from, now));
+            }
+        }
+    }
+
+    /// Passes a datagram from one peer on to the others.
+    async fn forward(&mut self, from: SocketAddr, datagram: &[u8]) {
+        if let Peer::Learned(peers) = &self.peer {
+            for (peer, _) in peers.iter().filter(|(a, _)| *a != from) {
+                let _ = self.socket.try_send_to(datagram, *peer);
             }
         }
     }
