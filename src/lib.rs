@@ -14,6 +14,11 @@
 //!   * [`mission`] — the mission spec, the orbit planner, safety checks,
 //!     energy and sorties, coverage analysis, the QGroundControl baseline
 //!     and the ground-station exports (rendered to bytes).
+//!   * [`cloud`] — point clouds: PLY/PCD/LAS readers, the PLY writer, voxel
+//!     downsampling, normals, outlier removal, cropping, the k-d tree index.
+//!     (Its readers and writer touch files; the processing is pure.)
+//!   * [`registration`] — aligning two clouds: coarse alignment, then
+//!     multi-resolution ICP with scale and a self-tuning robust kernel.
 //! * **L2 drivers**
 //!   * [`fs_atomic`] — crash-safe file writes (temporary file + rename).
 //! * **L3 wiring**
@@ -21,6 +26,8 @@
 
 pub mod camera;
 pub mod cli;
+pub mod cloud;
 pub mod fs_atomic;
 pub mod geo;
 pub mod mission;
+pub mod registration;
