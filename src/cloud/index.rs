@@ -2,10 +2,12 @@
 //! (`kiddo`'s `ImmutableKdTree`, leaves of 32 points) with single queries
 //! and rayon-parallel batch queries.
 //!
-//! The *bounded* nearest query ([`SpatialIndex::nearest_within`]) is the one
-//! ICP and the comparison use: it prunes every branch farther than
-//! `max_distance_m`, so a query with no neighbour that close (a changed
-//! region, a non-overlapping part) ends after a few nodes instead of
+//! The *bounded* nearest queries are the ones ICP and the comparison use:
+//! [`SpatialIndex::nearest_within`] (fastest when most queries have a
+//! neighbour within the bound, as in ICP) and
+//! [`SpatialIndex::nearest_within_pruned`], which prunes every branch
+//! farther than `max_distance_m`, so a query with no neighbour that close (a
+//! changed region, a non-overlapping part) ends after a few nodes instead of
 //! searching the whole tree for a far-away best.
 //!
 //! Batch results are in query order, so they do not depend on the number of
@@ -97,8 +99,23 @@ impl SpatialIndex {
     }
 
     /// The nearest indexed point no farther than `max_distance_m`, or `None`.
-    /// Branches beyond the bound are never visited.
+    ///
+    /// Measured on two cores (1M-point tree, ICP-like queries), kiddo 5's
+    /// pruned `nearest_n_within` with one result is about twice as slow as
+    /// its `nearest_one` (it keeps a sorted result vector per query), and in
+    /// ICP almost every query has a neighbour within the bound, so the plain
+    /// nearest query followed by the bound check is the faster choice.
     pub fn nearest_within(&self, query: &Point3<f64>, max_distance_m: f64) -> Option<Neighbour> {
+        if max_distance_m.is_nan() || max_distance_m < 0.0 {
+            return None;
+        }
+        self.nearest(query).filter(|n| n.distance_sq_m2 <= max_distance_m * max_distance_m)
+    }
+
+    /// Like [`SpatialIndex::nearest_within`], but prunes every branch beyond
+    /// the bound: faster when most queries have no neighbour that close
+    /// (comparing clouds that differ a lot).
+    pub fn nearest_within_pruned(&self, query: &Point3<f64>, max_distance_m: f64) -> Option<Neighbour> {
         let tree = self.tree_for(query)?;
         if max_distance_m.is_nan() || max_distance_m < 0.0 {
             return None;
@@ -179,6 +196,10 @@ mod tests {
         let queries = random_points(500, 2);
         let nearest = index.nearest_batch(&queries);
         let bounded = index.nearest_within_batch(&queries, 0.2);
+        let pruned: Vec<Option<Neighbour>> = queries.iter().map(|q| index.nearest_within_pruned(q, 0.2)).collect();
+        for (b, p) in bounded.iter().zip(&pruned) {
+            assert_eq!(b.map(|n| n.distance_sq_m2), p.map(|n| n.distance_sq_m2));
+        }
         for ((q, n), b) in queries.iter().zip(&nearest).zip(&bounded) {
             let (i, d2) = brute_force(&points, q);
             let n = n.unwrap();

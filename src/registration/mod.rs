@@ -163,13 +163,15 @@ impl Default for RegistrationConfig {
             voxel_sizes_m: None,
             estimate_scale: true,
             initial: InitialGuess::Auto,
-            max_iterations_per_level: 40,
+            max_iterations_per_level: 20,
             point_to_plane_iterations: 30,
             normal_neighbours: 10,
             min_inlier_fraction: 0.3,
-            convergence_rotation_rad: 1e-6,
-            convergence_translation_voxels: 1e-5,
-            convergence_scale: 1e-7,
+            // 1e-5 rad is 0.0006°, a hundredth of the accuracy asked for;
+            // tighter only buys iterations.
+            convergence_rotation_rad: 1e-5,
+            convergence_translation_voxels: 1e-4,
+            convergence_scale: 1e-6,
         }
     }
 }
@@ -448,6 +450,10 @@ pub(crate) fn point_to_point(
     settings: PointToPointSettings,
 ) -> Result<Outcome, RegistrationError> {
     let PointToPointSettings { voxel_size_m, mut max_distance_m, iterations, estimate_scale, config } = settings;
+    // Point-to-point converges slowly (linearly, sliding along surfaces);
+    // when point-to-plane follows, stop it at a looser tolerance and let the
+    // faster-converging stage finish.
+    let tolerance = if config.point_to_plane_iterations > 0 { POINT_TO_POINT_TOLERANCE } else { 1.0 };
     let mut transform = start;
     let mut kernel_scale_m = max_distance_m;
     for iteration in 0..iterations {
@@ -487,7 +493,7 @@ pub(crate) fn point_to_point(
                 message: format!("the correspondences at voxel size {voxel_size_m:.3} m do not determine a transform"),
             });
         };
-        let done = small_change(&transform, &next, voxel_size_m, config);
+        let done = small_change(&transform, &next, voxel_size_m, config, tolerance);
         transform = next;
         max_distance_m = (SEARCH_IN_SCALES * kernel_scale_m).max(voxel_size_m);
         if done {
@@ -497,13 +503,23 @@ pub(crate) fn point_to_point(
     Ok(Outcome { transform, iterations, converged: false, kernel_scale_m })
 }
 
-fn small_change(a: &Similarity3<f64>, b: &Similarity3<f64>, voxel_size_m: f64, config: &RegistrationConfig) -> bool {
+/// Point-to-point stages stop at this multiple of the convergence
+/// thresholds when point-to-plane refinement follows.
+const POINT_TO_POINT_TOLERANCE: f64 = 10.0;
+
+fn small_change(
+    a: &Similarity3<f64>,
+    b: &Similarity3<f64>,
+    voxel_size_m: f64,
+    config: &RegistrationConfig,
+    tolerance: f64,
+) -> bool {
     let rotation = a.isometry.rotation.angle_to(&b.isometry.rotation);
     let translation = (a.isometry.translation.vector - b.isometry.translation.vector).norm();
     let scale = (a.scaling() / b.scaling() - 1.0).abs();
-    rotation < config.convergence_rotation_rad
-        && translation < config.convergence_translation_voxels * voxel_size_m
-        && scale < config.convergence_scale
+    rotation < tolerance * config.convergence_rotation_rad
+        && translation < tolerance * config.convergence_translation_voxels * voxel_size_m
+        && scale < tolerance * config.convergence_scale
 }
 
 /// Point-to-plane refinement (scale refined too when it is estimated).
@@ -546,7 +562,7 @@ fn refine_point_to_plane(
             break;
         };
         let next = delta * transform;
-        let done = small_change(&transform, &next, voxel_size_m, config);
+        let done = small_change(&transform, &next, voxel_size_m, config, 1.0);
         transform = next;
         // Keep the point-to-point bound: plane residuals ignore the
         // tangential offset between two independent samplings.
