@@ -3,8 +3,10 @@
 //! * [`plan`] — `twinspect plan` end to end: every spec in `missions/`
 //!   plans and meets its coverage goal; outputs are complete and readable;
 //!   bad specs fail with a one-line error and write nothing.
+//! * [`cloud_data`] — reading the real clouds in `../shared/data/` whole.
 
 // A failed unwrap in a test is a failed assertion.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
+mod cloud_data;
 mod plan;
