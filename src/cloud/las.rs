@@ -56,10 +56,8 @@ pub fn read_limited(path: &Path, max_points: u64) -> Result<PointCloud, CloudErr
         positions.extend(batch.x().zip(batch.y()).zip(batch.z()).map(|((x, y), z)| Point3::new(x, y, z)));
         intensity.extend(batch.intensity().map(f64::from));
         classification.extend(batch.classification().map(f64::from));
-        if has_color {
-            if let Some(colors) = batch.rgb() {
-                rgb16.extend(colors.map(|(r, g, b)| [r, g, b]));
-            }
+        if has_color && let Some(colors) = batch.rgb() {
+            rgb16.extend(colors.map(|(r, g, b)| [r, g, b]));
         }
     }
 

@@ -382,10 +382,10 @@ fn check_config(config: &RegistrationConfig) -> Result<(), RegistrationError> {
     if config.max_iterations_per_level == 0 {
         return invalid("max_iterations_per_level", "must be at least 1".into());
     }
-    if let InitialGuess::Given(guess) = config.initial {
-        if !(guess.scaling() > 0.0 && guess.to_homogeneous().iter().all(|v| v.is_finite())) {
-            return invalid("initial", "the given transform is not a finite similarity with positive scale".into());
-        }
+    if let InitialGuess::Given(guess) = config.initial
+        && !(guess.scaling() > 0.0 && guess.to_homogeneous().iter().all(|v| v.is_finite()))
+    {
+        return invalid("initial", "the given transform is not a finite similarity with positive scale".into());
     }
     Ok(())
 }
