@@ -54,7 +54,12 @@ pub struct CameraComponent {
 
 impl CameraComponent {
     /// A camera seeing `scene`, on a vehicle whose truth is kept in ENU about `vehicle_origin`.
-    pub fn new(config: &SimConfig, scene: Option<Arc<dyn SceneView>>, image_dir: PathBuf, vehicle_origin: Geodetic) -> Self {
+    pub fn new(
+        config: &SimConfig,
+        scene: Option<Arc<dyn SceneView>>,
+        image_dir: PathBuf,
+        vehicle_origin: Geodetic,
+    ) -> Self {
         let origin = scene.as_ref().map(|s| s.origin()).unwrap_or(vehicle_origin);
         let (done_tx, done_rx) = mpsc::unbounded_channel();
         CameraComponent {
@@ -94,7 +99,13 @@ impl CameraComponent {
     }
 
     /// Handles a COMMAND_LONG addressed to the camera; returns the replies (ACK last).
-    pub fn on_command(&mut self, now_s: f64, time_boot_ms: u32, from: (u8, u8), c: &COMMAND_LONG_DATA) -> Vec<MavMessage> {
+    pub fn on_command(
+        &mut self,
+        now_s: f64,
+        time_boot_ms: u32,
+        from: (u8, u8),
+        c: &COMMAND_LONG_DATA,
+    ) -> Vec<MavMessage> {
         let mut out = Vec::new();
         let result = match c.command {
             MavCmd::MAV_CMD_IMAGE_START_CAPTURE => {
@@ -115,19 +126,25 @@ impl CameraComponent {
             MavCmd::MAV_CMD_REQUEST_MESSAGE => {
                 let reply = match c.param1 as u32 {
                     CAMERA_INFORMATION_DATA::ID => Some(MavMessage::CAMERA_INFORMATION(self.information(time_boot_ms))),
-                    CAMERA_CAPTURE_STATUS_DATA::ID => Some(MavMessage::CAMERA_CAPTURE_STATUS(CAMERA_CAPTURE_STATUS_DATA {
-                        time_boot_ms,
-                        image_interval: 0.0,
-                        recording_time_ms: 0,
-                        available_capacity: 100_000.0,
-                        image_status: u8::from(self.in_flight > 0),
-                        video_status: 0,
-                        image_count: self.captured.len() as i32,
-                        camera_device_id: 0,
-                    })),
+                    CAMERA_CAPTURE_STATUS_DATA::ID => {
+                        Some(MavMessage::CAMERA_CAPTURE_STATUS(CAMERA_CAPTURE_STATUS_DATA {
+                            time_boot_ms,
+                            image_interval: 0.0,
+                            recording_time_ms: 0,
+                            available_capacity: 100_000.0,
+                            image_status: u8::from(self.in_flight > 0),
+                            video_status: 0,
+                            image_count: self.captured.len() as i32,
+                            camera_device_id: 0,
+                        }))
+                    }
                     CAMERA_IMAGE_CAPTURED_DATA::ID => {
                         let index = c.param2 as i32;
-                        self.captured.iter().find(|m| m.image_index == index).cloned().map(MavMessage::CAMERA_IMAGE_CAPTURED)
+                        self.captured
+                            .iter()
+                            .find(|m| m.image_index == index)
+                            .cloned()
+                            .map(MavMessage::CAMERA_IMAGE_CAPTURED)
                     }
                     _ => None,
                 };
@@ -159,7 +176,13 @@ impl CameraComponent {
 
     /// Takes every exposure due at `now_s` from `truth`; starts the renders and
     /// returns the CAMERA_TRIGGER messages.
-    pub fn expose_due(&mut self, now_s: f64, time_utc_us: u64, truth: &Truth, reported: ReportedPosition) -> Vec<MavMessage> {
+    pub fn expose_due(
+        &mut self,
+        now_s: f64,
+        time_utc_us: u64,
+        truth: &Truth,
+        reported: ReportedPosition,
+    ) -> Vec<MavMessage> {
         let due = self.pending.iter().filter(|t| **t <= now_s).count();
         self.pending.retain(|t| *t > now_s);
         let mut triggers = Vec::new();
@@ -168,7 +191,8 @@ impl CameraComponent {
             self.next_index += 1;
             let pose = camera::camera_pose(truth, &self.config, &self.vehicle_frame, &self.scene_frame);
             let q = camera::ned_from_camera_frd(&pose);
-            let fails = self.config.failure_probability > 0.0 && self.rng.random_bool(self.config.failure_probability.min(1.0));
+            let fails =
+                self.config.failure_probability > 0.0 && self.rng.random_bool(self.config.failure_probability.min(1.0));
             let file = camera::image_file_name(index, &self.format);
             let path = self.image_dir.join(&file);
             let mut captured = CAMERA_IMAGE_CAPTURED_DATA {
@@ -185,7 +209,8 @@ impl CameraComponent {
                 file_url: "".into(),
             };
             // CAMERA_TRIGGER goes out at exposure, the image report when the file exists.
-            triggers.push(MavMessage::CAMERA_TRIGGER(CAMERA_TRIGGER_DATA { time_usec: time_utc_us, seq: index as u32 }));
+            triggers
+                .push(MavMessage::CAMERA_TRIGGER(CAMERA_TRIGGER_DATA { time_usec: time_utc_us, seq: index as u32 }));
             let done = self.done_tx.clone();
             self.in_flight += 1;
             match (&self.scene, fails) {

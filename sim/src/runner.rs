@@ -129,7 +129,9 @@ impl SimVehicle {
         let (kind, address) = config.link.split_once(':').ok_or_else(|| SimError::BadLink(config.link.clone()))?;
         let address: SocketAddr = address.parse().map_err(|_| SimError::BadLink(config.link.clone()))?;
         let (socket, peer) = match kind {
-            "udpin" => (UdpSocket::bind(address).await.map_err(io(format!("binding {address}")))?, Peer::Learned(Vec::new())),
+            "udpin" => {
+                (UdpSocket::bind(address).await.map_err(io(format!("binding {address}")))?, Peer::Learned(Vec::new()))
+            }
             "udpout" => {
                 let local: SocketAddr = if address.ip().is_loopback() { "127.0.0.1:0" } else { "0.0.0.0:0" }
                     .parse()
