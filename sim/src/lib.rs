@@ -18,6 +18,7 @@
 
 pub mod camera;
 pub mod camera_component;
+pub mod camera_only;
 pub mod clock;
 pub mod config;
 pub mod faults;

@@ -97,6 +97,21 @@ struct Args {
 
 #[derive(Debug, clap::Subcommand)]
 enum Command {
+    /// Camera only: attach the simulated camera to another autopilot's MAVLink stream (e.g. PX4 SITL), follow its pose and render on its capture commands.
+    Camera {
+        /// udpout:HOST:PORT to the autopilot's MAVLink port, or udpin:HOST:PORT to wait for it.
+        #[arg(long)]
+        link: String,
+        /// tower, dog, chair, or a scene file.
+        #[arg(long)]
+        scene: String,
+        /// reference or damaged.
+        #[arg(long, default_value = "reference", value_parser = ["reference", "damaged"])]
+        variant: String,
+        /// Folder for images and truth.json.
+        #[arg(long)]
+        image_dir: Option<PathBuf>,
+    },
     /// Write a scene's ground truth: reference.ply, damaged.ply, the changed parts and truth.json (local ENU metres).
     Truth {
         /// tower, dog, chair, or a scene file.
@@ -211,6 +226,19 @@ fn run(args: Args) -> anyhow::Result<()> {
             truth.changes.len()
         );
         return Ok(());
+    }
+    if let Some(Command::Camera { link, scene, variant, image_dir }) = &args.command {
+        let mut config = SimConfig { link: link.clone(), ..SimConfig::default() };
+        config.camera.image_dir = image_dir.clone();
+        let scene = Arc::new(load_scene(scene, variant)?);
+        let runtime = tokio::runtime::Runtime::new().context("starting the runtime")?;
+        return runtime.block_on(async move {
+            let camera = twinspect_sim::camera_only::spawn(config, scene).await?;
+            eprintln!("twinspect-sim camera: following the autopilot from {}", camera.local_addr);
+            tokio::signal::ctrl_c().await.context("waiting for Ctrl-C")?;
+            camera.shutdown().await;
+            Ok(())
+        });
     }
     let config = config_from(&args)?;
     let runtime = tokio::runtime::Runtime::new().context("starting the runtime")?;

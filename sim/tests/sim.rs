@@ -659,3 +659,68 @@ async fn captures_render_the_scene_from_the_true_pose_and_record_it_in_truth_jso
         assert!((centre.z - 5.0).abs() < 0.6, "{centre:?}");
     }
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_camera_only_node_follows_another_autopilot_and_renders_on_its_mission_shots() {
+    let scene = std::sync::Arc::new(
+        twinspect_sim::world::Scene::builtin("tower", twinspect_sim::world::Variant::Reference).unwrap(),
+    );
+    // The "other autopilot": the simulator with its own camera off.
+    let config = SimConfig { time_scale: 1.0, camera_enabled: false, home: None, ..SimConfig::default() };
+    let sim = SimVehicle::spawn(config, Some(scene.clone())).await.unwrap();
+    let images = tempfile::tempdir().unwrap();
+    let mut camera_config = SimConfig { link: format!("udpout:{}", sim.local_addr), ..SimConfig::default() };
+    camera_config.camera.image_dir = Some(images.path().to_path_buf());
+    let camera = twinspect_sim::camera_only::spawn(camera_config, scene.clone()).await.unwrap();
+    let mut gcs = Gcs::connect(sim.local_addr).await;
+    let frame = twinspect_sim::geo::Enu::new(sim.home);
+    let at = |e: f64, n: f64| {
+        let g = frame.to_geodetic(&nalgebra::Vector3::new(e, n, 0.0));
+        ((g.lat_deg * 1e7).round() as i32, (g.lon_deg * 1e7).round() as i32)
+    };
+    let rel = MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT;
+    let (hlat, hlon) = at(0.0, 0.0);
+    let (wlat, wlon) = at(0.0, 6.0);
+    let items = vec![
+        item(MavCmd::MAV_CMD_NAV_TAKEOFF, rel, [0.0, 0.0, 0.0, f32::NAN], hlat, hlon, 4.0),
+        item(MavCmd::MAV_CMD_NAV_WAYPOINT, rel, [0.0, 0.5, 0.0, 0.0], wlat, wlon, 4.0),
+        item(MavCmd::MAV_CMD_IMAGE_START_CAPTURE, MavFrame::MAV_FRAME_MISSION, [0.0, 0.0, 1.0, 1.0], 0, 0, 0.0),
+        item(MavCmd::MAV_CMD_NAV_LAND, rel, [0.0, 0.0, 0.0, f32::NAN], wlat, wlon, 0.0),
+    ];
+    assert_eq!(gcs.upload(&items).await.0, MavMissionResult::MAV_MISSION_ACCEPTED);
+    assert_eq!(
+        gcs.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]).await,
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    let total = items.len() as u16;
+    gcs.wait_for(Duration::from_secs(5), |_, m| {
+        matches!(m, MavMessage::MISSION_CURRENT(c) if c.total == total).then_some(())
+    })
+    .await
+    .unwrap();
+    assert_eq!(gcs.command(MavCmd::MAV_CMD_MISSION_START, [0.0; 7]).await, MavResult::MAV_RESULT_ACCEPTED);
+    let captured = gcs
+        .wait_for(Duration::from_secs(30), |h, m| match m {
+            MavMessage::CAMERA_IMAGE_CAPTURED(c) if h.component_id == 100 => Some(c.clone()),
+            _ => None,
+        })
+        .await
+        .expect("the external camera's capture was not forwarded to the ground");
+    assert_eq!(captured.capture_result, MavBool::MAV_BOOL_TRUE);
+    camera.shutdown().await;
+    let truth = *sim.truth.borrow();
+    sim.shutdown().await;
+    let frames: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(images.path().join("truth.json")).unwrap()).unwrap();
+    let f = &frames["frames"][0];
+    let centre = nalgebra::Vector3::new(
+        f["position_enu_m"][0].as_f64().unwrap(),
+        f["position_enu_m"][1].as_f64().unwrap(),
+        f["position_enu_m"][2].as_f64().unwrap(),
+    );
+    // The waypoint is 9 m south of the tower (home is 15 m south), 4 m up.
+    assert!((centre - nalgebra::Vector3::new(0.0, -9.0, 4.0)).norm() < 0.7, "camera at {centre:?}");
+    let forward = &f["forward_enu"];
+    assert!(forward[1].as_f64().unwrap() > 0.99, "looking north at the tower: {forward}");
+    let _ = truth;
+}
