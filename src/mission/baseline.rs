@@ -70,20 +70,8 @@ pub fn qgc_structure_scan(spec: &MissionSpec) -> MissionPlan {
     };
     let mut rings = Vec::new();
     let mut captures = Vec::new();
-    let mut waypoints = vec![Waypoint {
-        kind: WaypointKind::Takeoff,
-        position_enu_m: home.into(),
-        yaw_deg: None,
-        gimbal_pitch_deg: None,
-        speed_m_s: spec.cruise_speed_m_s,
-    }];
-    let transit = |p: Vector3<f64>| Waypoint {
-        kind: WaypointKind::Transit,
-        position_enu_m: p.into(),
-        yaw_deg: None,
-        gimbal_pitch_deg: None,
-        speed_m_s: spec.cruise_speed_m_s,
-    };
+    let mut waypoints = vec![Waypoint::plain(WaypointKind::Takeoff, home, spec.cruise_speed_m_s)];
+    let transit = |p: Vector3<f64>| Waypoint::plain(WaypointKind::Transit, p, spec.cruise_speed_m_s);
     let first_altitude = (bottom_m + layer_m / 2.0).min(spec.max_altitude_agl_m);
     waypoints.push(transit(Vector3::new(home.x, home.y, first_altitude)));
     for layer in 0..layers {
@@ -148,13 +136,7 @@ pub fn qgc_structure_scan(spec: &MissionSpec) -> MissionPlan {
     }
     let last = waypoints.last().map(Waypoint::position).unwrap_or(home);
     waypoints.push(transit(Vector3::new(home.x, home.y, last.z)));
-    waypoints.push(Waypoint {
-        kind: WaypointKind::Land,
-        position_enu_m: home.into(),
-        yaw_deg: None,
-        gimbal_pitch_deg: None,
-        speed_m_s: spec.cruise_speed_m_s,
-    });
+    waypoints.push(Waypoint::plain(WaypointKind::Land, home, spec.cruise_speed_m_s));
     let capture_count = captures.len();
     let sortie = Sortie::from_waypoints(spec, 0, 0..capture_count, waypoints);
     let solid = Solid::of(spec);

@@ -101,20 +101,8 @@ pub fn sortie(plan: &MissionPlan, envelope: &SafetyEnvelope, range: Range<usize>
     let spec = &plan.spec;
     let home = Vector3::from(plan.home_enu_m);
     let captures = &plan.captures[range.clone()];
-    let transit = |p: Vector3<f64>| Waypoint {
-        kind: WaypointKind::Transit,
-        position_enu_m: p.into(),
-        yaw_deg: None,
-        gimbal_pitch_deg: None,
-        speed_m_s: spec.cruise_speed_m_s,
-    };
-    let mut waypoints = vec![Waypoint {
-        kind: WaypointKind::Takeoff,
-        position_enu_m: home.into(),
-        yaw_deg: None,
-        gimbal_pitch_deg: None,
-        speed_m_s: spec.cruise_speed_m_s,
-    }];
+    let transit = |p: Vector3<f64>| Waypoint::plain(WaypointKind::Transit, p, spec.cruise_speed_m_s);
+    let mut waypoints = vec![Waypoint::plain(WaypointKind::Takeoff, home, spec.cruise_speed_m_s)];
     let mut previous_ring = None;
     for capture in captures {
         let target = Vector3::from(capture.position_enu_m);
@@ -141,13 +129,7 @@ pub fn sortie(plan: &MissionPlan, envelope: &SafetyEnvelope, range: Range<usize>
     let above_home = Vector3::new(home.x, home.y, last.z.max(spec.min_altitude_agl_m));
     waypoints.extend(envelope.route(&last, &above_home).into_iter().map(transit));
     waypoints.push(transit(above_home));
-    waypoints.push(Waypoint {
-        kind: WaypointKind::Land,
-        position_enu_m: home.into(),
-        yaw_deg: None,
-        gimbal_pitch_deg: None,
-        speed_m_s: spec.cruise_speed_m_s,
-    });
+    waypoints.push(Waypoint::plain(WaypointKind::Land, home, spec.cruise_speed_m_s));
     Sortie::from_waypoints(spec, index, range, waypoints)
 }
 

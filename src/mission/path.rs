@@ -50,6 +50,11 @@ pub struct Waypoint {
 }
 
 impl Waypoint {
+    /// A waypoint with no heading or gimbal change: takeoff, transit, corner or landing.
+    pub fn plain(kind: WaypointKind, position_enu_m: Vector3<f64>, speed_m_s: f64) -> Self {
+        Waypoint { kind, position_enu_m: position_enu_m.into(), yaw_deg: None, gimbal_pitch_deg: None, speed_m_s }
+    }
+
     /// Position as a vector.
     pub fn position(&self) -> Vector3<f64> {
         Vector3::from(self.position_enu_m)
@@ -88,22 +93,10 @@ enum FenceShape {
 impl SafetyEnvelope {
     /// The envelope of a spec: `solid` is the nominal structure.
     pub fn new(spec: &MissionSpec, solid: &Solid, frame: &LocalFrame) -> Self {
-        let fence = match &spec.geofence {
-            Geofence::Circle { radius_m } => FenceShape::Circle { radius_m: *radius_m },
-            Geofence::Polygon { vertices_deg } => FenceShape::Polygon {
-                vertices_en_m: vertices_deg
-                    .iter()
-                    .map(|&[lat_deg, lon_deg]| {
-                        frame
-                            .enu_from_geodetic(&crate::geo::Geodetic {
-                                lat_deg,
-                                lon_deg,
-                                alt_amsl_m: spec.origin.alt_amsl_m,
-                            })
-                            .xy()
-                    })
-                    .collect(),
-            },
+        let fence = match (&spec.geofence, spec.geofence.polygon_en_m(frame)) {
+            (_, Some(vertices_en_m)) => FenceShape::Polygon { vertices_en_m },
+            (Geofence::Circle { radius_m }, None) => FenceShape::Circle { radius_m: *radius_m },
+            (Geofence::Polygon { .. }, None) => FenceShape::Polygon { vertices_en_m: Vec::new() },
         };
         SafetyEnvelope {
             keepout: solid.grown(spec.clearance_m),

@@ -807,6 +807,26 @@ pub(crate) mod tests {
     }
 
     #[test]
+    fn a_polygon_geofence_is_honoured_on_every_leg() {
+        let mut spec = mission("tower");
+        let frame = LocalFrame::new(spec.origin);
+        let corner = |e: f64, n: f64| {
+            let g = frame.geodetic_from_enu(&Vector3::new(e, n, 0.0));
+            [g.lat_deg, g.lon_deg]
+        };
+        spec.geofence = crate::mission::spec::Geofence::Polygon {
+            vertices_deg: vec![corner(-40.0, -40.0), corner(40.0, -40.0), corner(40.0, 40.0), corner(-40.0, 40.0)],
+        };
+        let wide = plan(&spec).unwrap();
+        assert!(wide.safety.max_distance_from_origin_m < 40.0);
+        spec.geofence = crate::mission::spec::Geofence::Polygon {
+            vertices_deg: vec![corner(-40.0, -10.0), corner(40.0, -10.0), corner(40.0, 40.0), corner(-40.0, 40.0)],
+        };
+        let error = plan(&spec).unwrap_err().to_string();
+        assert!(error.contains("safety.geofence"), "{error}");
+    }
+
+    #[test]
     fn a_launch_point_next_to_the_structure_is_refused() {
         let mut spec = mission("tower");
         spec.launch_en_m = Some([5.0, 0.0]);

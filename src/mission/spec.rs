@@ -234,6 +234,24 @@ pub enum Geofence {
     },
 }
 
+impl Geofence {
+    /// Polygon vertices in the local frame (east, north metres); `None` for a circle.
+    pub fn polygon_en_m(&self, frame: &crate::geo::LocalFrame) -> Option<Vec<nalgebra::Vector2<f64>>> {
+        let Geofence::Polygon { vertices_deg } = self else {
+            return None;
+        };
+        let ground = frame.origin().alt_amsl_m;
+        Some(
+            vertices_deg
+                .iter()
+                .map(|&[lat_deg, lon_deg]| {
+                    frame.enu_from_geodetic(&Geodetic { lat_deg, lon_deg, alt_amsl_m: ground }).xy()
+                })
+                .collect(),
+        )
+    }
+}
+
 /// A checked mission spec with every default filled in.
 #[derive(Debug, Clone, Serialize)]
 pub struct MissionSpec {

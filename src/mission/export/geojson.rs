@@ -28,25 +28,15 @@ pub fn render(plan: &MissionPlan) -> Value {
         "properties": { "kind": "structure", "name": plan.spec.name, "height_m": plan.solid.height_m },
         "geometry": { "type": "Polygon", "coordinates": [ring(&plan.solid.footprint.outline_m(72), 0.0)] },
     })];
-    let fence: Vec<Vector2<f64>> = match &plan.spec.geofence {
-        Geofence::Circle { radius_m } => (0..72)
+    let fence: Vec<Vector2<f64>> = match (&plan.spec.geofence, plan.spec.geofence.polygon_en_m(&frame)) {
+        (_, Some(polygon)) => polygon,
+        (Geofence::Circle { radius_m }, None) => (0..72)
             .map(|k| {
                 let angle = std::f64::consts::TAU * f64::from(k) / 72.0;
                 Vector2::new(angle.cos(), angle.sin()) * *radius_m
             })
             .collect(),
-        Geofence::Polygon { vertices_deg } => vertices_deg
-            .iter()
-            .map(|&[lat_deg, lon_deg]| {
-                frame
-                    .enu_from_geodetic(&crate::geo::Geodetic {
-                        lat_deg,
-                        lon_deg,
-                        alt_amsl_m: plan.spec.origin.alt_amsl_m,
-                    })
-                    .xy()
-            })
-            .collect(),
+        (Geofence::Polygon { .. }, None) => Vec::new(),
     };
     features.push(json!({
         "type": "Feature",
