@@ -109,11 +109,10 @@ fn draw(plan: &MissionPlan, points: &[PointCoverage], svg: &mut String) -> Resul
     top.configure_mesh().light_line_style(WHITE).draw()?;
     let outline: Vec<(f64, f64)> = plan.solid.footprint.outline_m(72).iter().map(|p| (p.x, p.y)).collect();
     top.draw_series(std::iter::once(Polygon::new(outline.clone(), RGBColor(200, 200, 200).filled())))?;
-    let roof_cells = ROOF_CELLS.min(
-        ((max_e - min_e).max(max_n - min_n) / (plan.solid.surface_area_m2() / points.len().max(1) as f64).sqrt())
-            .floor()
-            .max(1.0) as usize,
-    );
+    // No finer than the samples along either axis, or cells fall between sample rows.
+    let spacing_m = (plan.solid.surface_area_m2() / points.len().max(1) as f64).sqrt();
+    let cells_along = |extent_m: f64| ROOF_CELLS.min((extent_m / spacing_m).floor().max(1.0) as usize);
+    let roof_cells = (cells_along(max_e - min_e), cells_along(max_n - min_n));
     let roof = grid_min_views(
         points
             .iter()
@@ -121,7 +120,7 @@ fn draw(plan: &MissionPlan, points: &[PointCoverage], svg: &mut String) -> Resul
             .map(|p| (p.sample.position_m.x, p.sample.position_m.y, p.views)),
         (min_e, max_e),
         (min_n, max_n),
-        (roof_cells, roof_cells),
+        roof_cells,
     );
     top.draw_series(
         roof.iter().map(|&(x0, y0, x1, y1, v)| Rectangle::new([(x0, y0), (x1, y1)], colour(v, min_views).filled())),
@@ -180,8 +179,6 @@ fn draw(plan: &MissionPlan, points: &[PointCoverage], svg: &mut String) -> Resul
         .y_label_area_size(40)
         .build_cartesian_2d(0.0..perimeter.max(1e-3), 0.0..plan.solid.height_m)?;
     walls.configure_mesh().x_desc("along perimeter (m)").y_desc("height (m)").light_line_style(WHITE).draw()?;
-    // No finer than the samples, or cells fall between sample rows.
-    let spacing_m = (plan.solid.surface_area_m2() / points.len().max(1) as f64).sqrt();
     let wall_cells = (
         WALL_CELLS.0.min((perimeter / spacing_m).floor().max(1.0) as usize),
         WALL_CELLS.1.min((plan.solid.height_m / spacing_m).floor().max(1.0) as usize),
