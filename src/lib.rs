@@ -19,6 +19,10 @@
 //!     (Its readers and writer touch files; the processing is pure.)
 //!   * [`registration`] — aligning two clouds: coarse alignment, then
 //!     multi-resolution ICP with scale and a self-tuning robust kernel.
+//!   * [`compare`] — change detection between aligned clouds: distances both
+//!     ways (nearest and normal-projected), the noise-derived threshold,
+//!     grid-DBSCAN defects (missing, added, displaced, deformed) and metrics
+//!     against ground truth.
 //! * **L2 drivers**
 //!   * [`fs_atomic`] — crash-safe file writes (temporary file + rename).
 //! * **L3 wiring**
@@ -27,6 +31,7 @@
 pub mod camera;
 pub mod cli;
 pub mod cloud;
+pub mod compare;
 pub mod fs_atomic;
 pub mod geo;
 pub mod mission;

@@ -1,0 +1,227 @@
+//! Point-to-cloud distances, one query point at a time, in parallel.
+//!
+//! For a query point q and the *other* cloud B:
+//!
+//! * **Nearest-neighbour distance** d_nn = min_j ‖q − b_j‖, searched only
+//!   within a cap (a few thresholds): a point with no neighbour that close is
+//!   changed whatever the exact value, and the bounded search prunes every
+//!   branch beyond the cap, so far-away points cost a few tree nodes.
+//! * **Normal-projected signed distance** (M3C2-style, Lague et al. 2013,
+//!   reduced to one side): the k nearest points b₁…b_k of B give their
+//!   (around q's projection onto a first plane through the neighbours of
+//!   the nearest point, so the neighbourhood is centred on the surface, see
+//!   [`measure`]) give their centroid b̄ and covariance C = Σ (b_i − b̄)(b_i − b̄)ᵀ; the eigenvector n of
+//!   C's smallest eigenvalue λ₀ is the local surface normal and
+//!
+//!   d_n = n · (q − b̄),   roughness r = √(λ₀ / k)
+//!
+//!   (r is the RMS distance of the neighbours to their own plane). d_n sees a
+//!   dent as a displacement along the normal even where the nearest point is
+//!   only a spacing away sideways, and r tells noise from change.
+//!
+//! Owns the measurement only; thresholds and labels are in `threshold` and
+//! the module root.
+
+use nalgebra::{Matrix3, Point3, SymmetricEigen, Vector3};
+use rayon::prelude::*;
+
+use crate::cloud::SpatialIndex;
+
+/// Queries per rayon task.
+const GRAIN: usize = 512;
+
+/// The local plane of the other cloud around a query point.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LocalPlane {
+    /// d_n = n · (q − b̄), metres. The sign follows the other cloud's normals
+    /// when it has them; otherwise n is oriented by a fixed convention (its
+    /// largest component positive), so only |d_n| is meaningful.
+    pub signed_distance_m: f64,
+    /// RMS distance of the k neighbours to their plane, metres.
+    pub roughness_m: f64,
+    /// Distance from the projected query to its k-th neighbour, metres (the
+    /// local sampling density of the other cloud: about k points per π r² of
+    /// surface).
+    pub radius_m: f64,
+}
+
+/// What one query point sees of the other cloud.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PointDistance {
+    /// Distance to the nearest point of the other cloud and that point's
+    /// index; `None` when none is within the search cap.
+    pub nearest: Option<(f64, u32)>,
+    /// The other cloud's local plane; `None` when no neighbour is within
+    /// the cap (then the plane is not worth fitting) or the neighbours are
+    /// degenerate.
+    pub plane: Option<LocalPlane>,
+}
+
+impl PointDistance {
+    /// The nearest-neighbour distance, metres, saturated at `cap_m` when
+    /// nothing is within the cap.
+    pub fn nearest_m(&self, cap_m: f64) -> f64 {
+        self.nearest.map_or(cap_m, |(d, _)| d)
+    }
+
+    /// The lateral offset √(d_nn² − d_n²): how far the nearest point lies
+    /// beside the query along the other surface rather than under it.
+    pub fn lateral_m(&self) -> Option<f64> {
+        let (d, _) = self.nearest?;
+        let plane = self.plane?;
+        Some((d * d - plane.signed_distance_m * plane.signed_distance_m).max(0.0).sqrt())
+    }
+}
+
+/// Measures every query against the other cloud (`other_positions`, indexed
+/// by `other_index`), in parallel, in query order. `k` ≥ 3 neighbours fit
+/// each plane; nothing farther than `cap_m` is searched for the nearest.
+pub fn measure_all(
+    queries: &[Point3<f64>],
+    other_positions: &[Point3<f64>],
+    other_normals: Option<&[Vector3<f64>]>,
+    other_index: &SpatialIndex,
+    k: usize,
+    cap_m: f64,
+) -> Vec<PointDistance> {
+    queries
+        .par_iter()
+        .with_min_len(GRAIN)
+        .map(|q| measure(q, other_positions, other_normals, other_index, k, cap_m))
+        .collect()
+}
+
+/// Measures one query (see [`measure_all`]).
+pub fn measure(
+    q: &Point3<f64>,
+    other_positions: &[Point3<f64>],
+    other_normals: Option<&[Vector3<f64>]>,
+    other_index: &SpatialIndex,
+    k: usize,
+    cap_m: f64,
+) -> PointDistance {
+    let Some(nearest) = other_index.nearest_within(q, cap_m) else {
+        return PointDistance { nearest: None, plane: None };
+    };
+    // Two fits. From a query offset by h the k nearest points of a surface
+    // form a disc of radius √(r_k² − h²) only, too small to carry a normal
+    // through the noise once h ≈ r_k; and around the nearest point b* (the
+    // one most displaced toward q by its noise) the neighbours share that
+    // displacement, pulling the plane ~1σ toward q. So: fit a first plane to
+    // the k neighbours of b*, project q onto it (p₀ = q − n₀ n₀·(q − b̄₀), a
+    // point on the mean surface, whose neighbour ball is symmetric about
+    // it), and fit the plane that is used to the k neighbours of p₀. Both
+    // centres are on the surface, so both queries stay cheap.
+    let foot = &other_positions[nearest.index];
+    let first = other_index.k_nearest(foot, k);
+    let plane = fit_plane(first.iter().map(|n| &other_positions[n.index])).and_then(|(c0, n0, _)| {
+        let projected = q - n0 * n0.dot(&(q - c0));
+        let neighbours = other_index.k_nearest(&projected, k);
+        let radius_m = neighbours.last().map_or(0.0, |n| n.distance_m());
+        fit_plane(neighbours.iter().map(|n| &other_positions[n.index])).map(|(centroid, normal, rms)| {
+            let normal = orient(normal, other_normals.map(|ns| neighbours.iter().map(|n| &ns[n.index])));
+            LocalPlane { signed_distance_m: normal.dot(&(q - centroid)), roughness_m: rms, radius_m }
+        })
+    });
+    PointDistance { nearest: Some((nearest.distance_m(), nearest.index as u32)), plane }
+}
+
+/// The least-squares plane through `points`: (centroid, unit normal, RMS
+/// distance of the points to the plane), or `None` for fewer than three
+/// points or a degenerate (collinear) set.
+pub fn fit_plane<'a>(
+    points: impl Iterator<Item = &'a Point3<f64>> + Clone,
+) -> Option<(Point3<f64>, Vector3<f64>, f64)> {
+    // Sums relative to the first point keep UTM-sized coordinates precise.
+    let mut first = None;
+    let mut count = 0usize;
+    let mut sum = Vector3::zeros();
+    for p in points.clone() {
+        let origin = *first.get_or_insert(*p);
+        sum += p - origin;
+        count += 1;
+    }
+    let origin = first?;
+    if count < 3 {
+        return None;
+    }
+    let mean = sum / count as f64;
+    let mut covariance = Matrix3::zeros();
+    for p in points {
+        let d = (p - origin) - mean;
+        covariance += d * d.transpose();
+    }
+    let eigen = SymmetricEigen::new(covariance);
+    let (smallest, lambda) = eigen
+        .eigenvalues
+        .iter()
+        .enumerate()
+        .fold((0, f64::INFINITY), |best, (i, &v)| if v < best.1 { (i, v) } else { best });
+    let normal = eigen.eigenvectors.column(smallest).try_normalize(1e-300)?;
+    // Two vanishing eigenvalues: the points are on a line, no plane.
+    let mut sorted = [eigen.eigenvalues[0], eigen.eigenvalues[1], eigen.eigenvalues[2]];
+    sorted.sort_by(f64::total_cmp);
+    if sorted[1] <= f64::EPSILON * sorted[2].max(f64::MIN_POSITIVE) {
+        return None;
+    }
+    Some((origin + mean, normal, (lambda.max(0.0) / count as f64).sqrt()))
+}
+
+/// Orients `normal` along the mean of the given normals when there are any,
+/// otherwise so that its largest-magnitude component is positive.
+fn orient<'a>(normal: Vector3<f64>, hint: Option<impl Iterator<Item = &'a Vector3<f64>>>) -> Vector3<f64> {
+    let reference = match hint {
+        Some(normals) => normals.sum::<Vector3<f64>>(),
+        None => Vector3::zeros(),
+    };
+    let along = if reference.norm_squared() > 0.0 { normal.dot(&reference) } else { normal[normal.iamax()] };
+    if along < 0.0 { -normal } else { normal }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn grid(n: usize, pitch_m: f64, z: f64) -> Vec<Point3<f64>> {
+        (0..n * n).map(|i| Point3::new((i % n) as f64 * pitch_m, (i / n) as f64 * pitch_m, z)).collect()
+    }
+
+    #[test]
+    fn a_point_above_a_plane_is_at_its_height_along_the_normal_with_zero_roughness() {
+        let plane = grid(50, 0.01, 0.0);
+        let index = SpatialIndex::new(&plane).unwrap();
+        let q = Point3::new(0.253, 0.247, 0.03);
+        let d = measure(&q, &plane, None, &index, 12, 0.5);
+        let p = d.plane.unwrap();
+        assert!((p.signed_distance_m - 0.03).abs() < 1e-9, "{p:?}");
+        assert!(p.roughness_m < 1e-9);
+        assert!(d.lateral_m().unwrap() < 0.01);
+        let (nearest_m, _) = d.nearest.unwrap();
+        assert!((nearest_m - (0.03f64.powi(2) + 0.003f64.powi(2) * 2.0).sqrt()).abs() < 1e-9);
+    }
+
+    #[test]
+    fn nothing_within_the_cap_gives_no_neighbour_and_no_plane() {
+        let plane = grid(20, 0.01, 0.0);
+        let index = SpatialIndex::new(&plane).unwrap();
+        let d = measure(&Point3::new(0.1, 0.1, 1.0), &plane, None, &index, 12, 0.2);
+        assert_eq!(d, PointDistance { nearest: None, plane: None });
+        assert_eq!(d.nearest_m(0.2), 0.2);
+    }
+
+    #[test]
+    fn the_sign_follows_the_other_clouds_normals() {
+        let plane = grid(20, 0.01, 0.0);
+        let index = SpatialIndex::new(&plane).unwrap();
+        let down = vec![-Vector3::z(); plane.len()];
+        let q = Point3::new(0.1, 0.1, 0.02);
+        let d = measure(&q, &plane, Some(&down), &index, 8, 0.5);
+        assert!((d.plane.unwrap().signed_distance_m + 0.02).abs() < 1e-9);
+    }
+
+    #[test]
+    fn collinear_neighbours_fit_no_plane() {
+        let line: Vec<Point3<f64>> = (0..10).map(|i| Point3::new(i as f64, 0.0, 0.0)).collect();
+        assert!(fit_plane(line.iter()).is_none());
+    }
+}

@@ -1,0 +1,421 @@
+//! Change detection between two aligned clouds of one structure: the stored
+//! reference and the current state (already registered into the
+//! reference's frame).
+//!
+//! Owns, in pipeline order:
+//! 1. [`distance`] — per point, both ways, in parallel: the bounded
+//!    nearest-neighbour distance to the other cloud and the signed distance
+//!    to the other cloud's local plane with its roughness (M3C2-style).
+//! 2. [`threshold`] — the change threshold from the noise of the bulk
+//!    (median/MAD of the plane residuals, a multiplier and a spacing floor)
+//!    or given explicitly, reported as a [`Threshold`].
+//! 3. Labelling (here): a point is *over threshold* when
+//!
+//!    d_nn > T_nn   (nothing of the other cloud nearby: missing or added)
+//!    or |d_n| > max(T_n, m · r)   (off the other surface along its normal)
+//!
+//!    where r is the roughness of the other cloud's neighbours and m the
+//!    threshold multiplier: the plane test finds a dent of a few σ over an
+//!    area that the nearest-neighbour distance alone loses in the sampling
+//!    gaps, and a rough neighbourhood (an edge, a corner) raises its own bar.
+//! 4. [`cluster`] — grid DBSCAN of each cloud's over-threshold points.
+//! 5. [`defect`] — clusters named missing / added / displaced / deformed,
+//!    with centroid, oriented box, area and deviations. A point is
+//!    *changed* when it belongs to a defect; over-threshold strays that form
+//!    no cluster are noise and stay unchanged.
+//! 6. [`metrics`] — precision and recall against per-point ground truth.
+//!
+//! Also [`synthetic`]: the generator of test pairs with known changes.
+//!
+//! Does not own: registration (`registration`), file formats (`cloud`),
+//! report files or colours (`report`). Pure: no files, no clocks.
+
+pub mod cluster;
+pub mod defect;
+pub mod distance;
+pub mod metrics;
+pub mod synthetic;
+pub mod threshold;
+
+use std::fmt;
+
+use nalgebra::Point3;
+use rayon::prelude::*;
+
+pub use cluster::DbscanParams;
+pub use defect::{Defect, DefectKind, OrientedBox};
+pub use distance::{LocalPlane, PointDistance};
+pub use metrics::{DefectMetrics, Metrics, PointMetrics};
+pub use threshold::{Threshold, ThresholdMethod, ThresholdParams};
+
+use crate::cloud::{CloudError, PointCloud, SpatialIndex};
+
+/// Which of the two clouds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CloudRole {
+    /// The stored reference model.
+    Reference,
+    /// The current state, aligned to the reference.
+    Current,
+}
+
+impl fmt::Display for CloudRole {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            CloudRole::Reference => "reference",
+            CloudRole::Current => "current",
+        })
+    }
+}
+
+/// Everything that can go wrong comparing two clouds.
+#[derive(Debug, thiserror::Error)]
+pub enum CompareError {
+    /// A cloud has too few points to fit a local surface.
+    #[error("the {cloud} cloud has {found} points; comparing needs at least {needed}")]
+    TooFewPoints {
+        /// Which cloud.
+        cloud: CloudRole,
+        /// Its point count.
+        found: usize,
+        /// The minimum.
+        needed: usize,
+    },
+    /// A cloud is malformed (a non-finite coordinate, mismatched attributes)
+    /// or cannot be indexed.
+    #[error("the {cloud} cloud: {source}")]
+    InvalidCloud {
+        /// Which cloud.
+        cloud: CloudRole,
+        /// What is wrong, naming the point.
+        #[source]
+        source: CloudError,
+    },
+    /// A parameter is out of range.
+    #[error("{parameter}: {message}")]
+    InvalidParameter {
+        /// The parameter.
+        parameter: &'static str,
+        /// What was given and what is allowed.
+        message: String,
+    },
+    /// Ground-truth labels of the wrong length.
+    #[error("the {cloud} truth has {found} labels for {expected} points")]
+    TruthLength {
+        /// Which cloud the labels are for.
+        cloud: CloudRole,
+        /// The cloud's point count.
+        expected: usize,
+        /// The number of labels.
+        found: usize,
+    },
+}
+
+/// Tunables of a comparison. The defaults need no tuning for clouds whose
+/// noise and spacing are unknown: every scale derives from the data.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CompareParams {
+    /// The change threshold (automatic by default).
+    pub threshold: ThresholdParams,
+    /// k: neighbours of the other cloud that fit each local plane (default 12).
+    pub neighbours: usize,
+    /// DBSCAN ε in point spacings when `cluster_eps_m` is `None` (default 4).
+    pub cluster_eps_spacings: f64,
+    /// DBSCAN ε in metres, overriding `cluster_eps_spacings`.
+    pub cluster_eps_m: Option<f64>,
+    /// Points within ε (itself included) that make a DBSCAN core point (default 4).
+    pub min_core_neighbours: usize,
+    /// Smallest cluster reported as a defect, points (default 20).
+    pub min_defect_points: usize,
+}
+
+impl Default for CompareParams {
+    fn default() -> Self {
+        Self {
+            threshold: ThresholdParams::default(),
+            neighbours: 12,
+            cluster_eps_spacings: 4.0,
+            cluster_eps_m: None,
+            min_core_neighbours: 4,
+            min_defect_points: 20,
+        }
+    }
+}
+
+impl CompareParams {
+    fn validate(&self) -> Result<(), CompareError> {
+        let positive = |parameter: &'static str, value: f64| {
+            if value > 0.0 && value.is_finite() {
+                Ok(())
+            } else {
+                Err(CompareError::InvalidParameter { parameter, message: format!("{value} is not a positive number") })
+            }
+        };
+        if let Some(t) = self.threshold.explicit_m {
+            positive("threshold_m", t)?;
+        }
+        positive("threshold multiplier", self.threshold.multiplier)?;
+        positive("cap multiplier", self.threshold.cap_multiplier)?;
+        positive("cluster_eps_spacings", self.cluster_eps_spacings)?;
+        if let Some(eps) = self.cluster_eps_m {
+            positive("cluster_eps_m", eps)?;
+        }
+        for (parameter, value) in
+            [("spacing floor", self.threshold.spacing_floor), ("gap spacings", self.threshold.gap_spacings)]
+        {
+            if !(value >= 0.0 && value.is_finite()) {
+                return Err(CompareError::InvalidParameter { parameter, message: format!("{value} is not ≥ 0") });
+            }
+        }
+        if self.neighbours < 3 {
+            return Err(CompareError::InvalidParameter {
+                parameter: "neighbours",
+                message: format!("{} cannot fit a plane (need 3 or more)", self.neighbours),
+            });
+        }
+        Ok(())
+    }
+}
+
+/// What the comparison found for one cloud, per point in input order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CloudComparison {
+    /// The raw measurements against the other cloud.
+    pub distances: Vec<PointDistance>,
+    /// The distance that decided the label, metres: d_nn where it exceeds
+    /// T_nn (saturated at the search cap), otherwise |d_n| (or d_nn where no
+    /// plane could be fitted).
+    pub deviation_m: Vec<f64>,
+    /// Over threshold (before clustering).
+    pub over_threshold: Vec<bool>,
+    /// Part of a defect.
+    pub changed: Vec<bool>,
+    /// The defect's id, or −1.
+    pub defect_id: Vec<i32>,
+    /// Surface area per point, m² (from the other cloud's k-NN balls).
+    pub area_per_point_m2: f64,
+}
+
+/// The per-point columns a report writes: `distance`, `changed`, `defect_id`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PerPointColumns<'a> {
+    /// Deviation, metres.
+    pub distance_m: &'a [f64],
+    /// 1 for changed, 0 for matched.
+    pub changed: Vec<u8>,
+    /// Defect id or −1.
+    pub defect_id: &'a [i32],
+}
+
+impl CloudComparison {
+    /// The columns for the report writer, in input order.
+    pub fn columns(&self) -> PerPointColumns<'_> {
+        PerPointColumns {
+            distance_m: &self.deviation_m,
+            changed: self.changed.iter().map(|&c| u8::from(c)).collect(),
+            defect_id: &self.defect_id,
+        }
+    }
+}
+
+/// The result of [`compare`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct Comparison {
+    /// The thresholds used and how they were chosen.
+    pub threshold: Threshold,
+    /// The clustering used (ε resolved to metres).
+    pub clustering: DbscanParams,
+    /// k of the plane fits.
+    pub neighbours: usize,
+    /// Reference → current.
+    pub reference: CloudComparison,
+    /// Current → reference.
+    pub current: CloudComparison,
+    /// The defects, largest first.
+    pub defects: Vec<Defect>,
+}
+
+/// Compares two aligned clouds (`current` already in `reference`'s frame).
+pub fn compare(
+    reference: &PointCloud,
+    current: &PointCloud,
+    params: &CompareParams,
+) -> Result<Comparison, CompareError> {
+    params.validate()?;
+    check_cloud(reference, CloudRole::Reference)?;
+    check_cloud(current, CloudRole::Current)?;
+    let (ref_index, cur_index) =
+        rayon::join(|| SpatialIndex::new(&reference.positions), || SpatialIndex::new(&current.positions));
+    let ref_index = ref_index.map_err(|source| CompareError::InvalidCloud { cloud: CloudRole::Reference, source })?;
+    let cur_index = cur_index.map_err(|source| CompareError::InvalidCloud { cloud: CloudRole::Current, source })?;
+    let k = params.neighbours;
+    let (ref_pos, cur_pos) = (&reference.positions[..], &current.positions[..]);
+    let (ref_normals, cur_normals) = (reference.normals.as_deref(), current.normals.as_deref());
+
+    let (ref_spacing, cur_spacing) = rayon::join(
+        || threshold::point_spacing_m(ref_pos, &ref_index),
+        || threshold::point_spacing_m(cur_pos, &cur_index),
+    );
+    let spacing_m = ref_spacing.max(cur_spacing);
+
+    // Preliminary noise from a sample, searched without a useful cap (the
+    // union's diagonal), to set the cap of the full pass.
+    let diagonal_m = union_diagonal_m(reference, current).max(f64::MIN_POSITIVE);
+    let sample_ref: Vec<Point3<f64>> =
+        threshold::sample_indices(ref_pos.len(), threshold::SAMPLE_POINTS).map(|i| ref_pos[i]).collect();
+    let sample_cur: Vec<Point3<f64>> =
+        threshold::sample_indices(cur_pos.len(), threshold::SAMPLE_POINTS).map(|i| cur_pos[i]).collect();
+    let pre_ref = distance::measure_all(&sample_ref, cur_pos, cur_normals, &cur_index, k, diagonal_m);
+    let pre_cur = distance::measure_all(&sample_cur, ref_pos, ref_normals, &ref_index, k, diagonal_m);
+    let sigma0 = noise_sigma_m(&pre_ref, &pre_cur);
+    let mut cap_m = params.threshold.resolve(sigma0, spacing_m).search_cap_m;
+
+    // The full pass, both ways; repeated once with a wider cap if the noise
+    // of the whole turns out larger than the sample's.
+    let mut attempt = 0;
+    let (ref_d, cur_d, threshold) = loop {
+        let (ref_d, cur_d) = rayon::join(
+            || distance::measure_all(ref_pos, cur_pos, cur_normals, &cur_index, k, cap_m),
+            || distance::measure_all(cur_pos, ref_pos, ref_normals, &ref_index, k, cap_m),
+        );
+        let sigma = noise_sigma_m(&ref_d, &cur_d);
+        let mut t = params.threshold.resolve(sigma, spacing_m);
+        attempt += 1;
+        if t.gap_m <= cap_m || attempt == 2 {
+            t.search_cap_m = cap_m;
+            break (ref_d, cur_d, t);
+        }
+        cap_m = t.search_cap_m;
+    };
+
+    let m = params.threshold.multiplier;
+    let label = |d: &[PointDistance]| -> (Vec<bool>, Vec<f64>) {
+        d.par_iter().map(|d| (over_threshold(d, &threshold, m), deviation_m(d, &threshold))).unzip()
+    };
+    let ((ref_over, ref_dev), (cur_over, cur_dev)) = rayon::join(|| label(&ref_d), || label(&cur_d));
+    // The density of each cloud, seen from the other cloud's k-NN balls.
+    let ref_area = area_per_point_m2(&cur_d, &cur_over, k);
+    let cur_area = area_per_point_m2(&ref_d, &ref_over, k);
+
+    let eps_m = params.cluster_eps_m.unwrap_or(params.cluster_eps_spacings * spacing_m);
+    let eps_m = if eps_m > 0.0 { eps_m } else { threshold.gap_m };
+    let clustering =
+        DbscanParams { eps_m, min_neighbours: params.min_core_neighbours, min_points: params.min_defect_points };
+    let (ref_clusters, cur_clusters) =
+        rayon::join(|| clusters_of(ref_pos, &ref_over, &clustering), || clusters_of(cur_pos, &cur_over, &clustering));
+
+    let ref_side = defect::Side {
+        positions: ref_pos,
+        distances: &ref_d,
+        deviation_m: &ref_dev,
+        clusters: ref_clusters,
+        area_per_point_m2: ref_area,
+    };
+    let cur_side = defect::Side {
+        positions: cur_pos,
+        distances: &cur_d,
+        deviation_m: &cur_dev,
+        clusters: cur_clusters,
+        area_per_point_m2: cur_area,
+    };
+    let defects = defect::assemble(&ref_side, &cur_side, threshold.gap_m);
+
+    let mut ref_id = vec![-1i32; ref_pos.len()];
+    let mut cur_id = vec![-1i32; cur_pos.len()];
+    for d in &defects {
+        let id = i32::try_from(d.id).unwrap_or(i32::MAX);
+        d.reference_points.iter().for_each(|&i| ref_id[i] = id);
+        d.current_points.iter().for_each(|&i| cur_id[i] = id);
+    }
+    let finish = |distances, deviation_m, over_threshold, defect_id: Vec<i32>, area_per_point_m2| CloudComparison {
+        distances,
+        deviation_m,
+        over_threshold,
+        changed: defect_id.iter().map(|&d| d >= 0).collect(),
+        defect_id,
+        area_per_point_m2,
+    };
+    Ok(Comparison {
+        threshold,
+        clustering,
+        neighbours: k,
+        reference: finish(ref_d, ref_dev, ref_over, ref_id, ref_area),
+        current: finish(cur_d, cur_dev, cur_over, cur_id, cur_area),
+        defects,
+    })
+}
+
+/// Points a cloud needs: three fit a plane.
+const MIN_POINTS: usize = 3;
+
+fn check_cloud(cloud: &PointCloud, role: CloudRole) -> Result<(), CompareError> {
+    if cloud.len() < MIN_POINTS {
+        return Err(CompareError::TooFewPoints { cloud: role, found: cloud.len(), needed: MIN_POINTS });
+    }
+    cloud.validate(&role.to_string()).map_err(|source| CompareError::InvalidCloud { cloud: role, source })
+}
+
+fn union_diagonal_m(a: &PointCloud, b: &PointCloud) -> f64 {
+    match (a.bounds(), b.bounds()) {
+        (Some(x), Some(y)) => (x.max.sup(&y.max) - x.min.inf(&y.min)).norm(),
+        _ => 0.0,
+    }
+}
+
+/// σ̂ of the plane residuals d_n over the smoother half of both surfaces
+/// (roughness at or below its median). Near edges and corners the local
+/// plane straddles two faces and d_n measures that misfit, not the noise;
+/// on a lattice of thin members such points can be half the cloud, so they
+/// are left out. Points without a neighbour within the cap count as large
+/// residuals (they are changed, and the median is robust to them).
+fn noise_sigma_m(a: &[PointDistance], b: &[PointDistance]) -> f64 {
+    let mut roughness: Vec<f64> = a.iter().chain(b).filter_map(|d| d.plane.map(|p| p.roughness_m)).collect();
+    let Some(smooth_m) = threshold::median(&mut roughness) else {
+        return 0.0;
+    };
+    threshold::robust_sigma_m(a.iter().chain(b).filter_map(|d| match (d.nearest, d.plane) {
+        (Some(_), Some(p)) => (p.roughness_m <= smooth_m).then_some(Some(p.signed_distance_m)),
+        (Some(_), None) => None,
+        (None, _) => Some(None),
+    }))
+}
+
+/// The labelling rule of the module doc, step 3.
+fn over_threshold(d: &PointDistance, t: &Threshold, roughness_multiplier: f64) -> bool {
+    match (d.nearest, d.plane) {
+        (None, _) => true,
+        (Some((nn, _)), _) if nn > t.gap_m => true,
+        (Some(_), Some(p)) => p.signed_distance_m.abs() > t.normal_m.max(roughness_multiplier * p.roughness_m),
+        (Some(_), None) => false,
+    }
+}
+
+/// The distance that decided the label (see [`CloudComparison::deviation_m`]).
+fn deviation_m(d: &PointDistance, t: &Threshold) -> f64 {
+    match (d.nearest, d.plane) {
+        (None, _) => t.search_cap_m,
+        (Some((nn, _)), _) if nn > t.gap_m => nn,
+        (Some(_), Some(p)) => p.signed_distance_m.abs(),
+        (Some((nn, _)), None) => nn,
+    }
+}
+
+/// Median π r_k² / k over a sample of the unchanged queries: the area one
+/// point of the *queried* cloud covers (k points per disc of radius r_k).
+fn area_per_point_m2(distances: &[PointDistance], over: &[bool], k: usize) -> f64 {
+    let mut areas: Vec<f64> = threshold::sample_indices(distances.len(), 4 * threshold::SAMPLE_POINTS)
+        .filter(|&i| !over[i])
+        .filter_map(|i| distances[i].plane.map(|p| std::f64::consts::PI * p.radius_m * p.radius_m / k as f64))
+        .collect();
+    threshold::median(&mut areas).unwrap_or(0.0)
+}
+
+/// DBSCAN of the over-threshold points; clusters as indices of the cloud.
+fn clusters_of(positions: &[Point3<f64>], over: &[bool], params: &DbscanParams) -> Vec<Vec<usize>> {
+    let picked: Vec<usize> = (0..positions.len()).filter(|&i| over[i]).collect();
+    let subset: Vec<Point3<f64>> = picked.iter().map(|&i| positions[i]).collect();
+    cluster::dbscan(&subset, params).into_iter().map(|c| c.into_iter().map(|j| picked[j]).collect()).collect()
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,344 @@
+//! A generator of reference/current pairs with known changes and per-point
+//! truth, for the tests and the benchmarks.
+//!
+//! The structure is a box-frame tower (4 × 3 m, 6 m tall): four posts of
+//! 0.2 m section, beams of 0.16 m section at four levels and a 0.3 m wall
+//! panel between two posts. Its surface is sampled twice, independently
+//! (uniform over the area), with Gaussian noise of σ per axis and a
+//! fraction of uniform outliers, in shuffled order. The current state
+//! differs by four changes:
+//!
+//! * a **removed** cantilever arm (1.2 m) on a post, near the top;
+//! * a **swung hammer** (handle and head, 1.08 m) turned 45° about its pivot;
+//! * a **dent** 12 cm deep and 0.8 m across in the wall (flat bottom over
+//!   75 % of the radius, then a linear taper over 10 cm);
+//! * an **added** 0.4 m box on a post.
+//!
+//! Truth: a point of a changed part is truly changed when its noise-free
+//! position is more than `truth_tolerance_m` from the other state's surface
+//! (so the overlap of the hammer about its pivot is not a change); a dent
+//! point when the dent is deeper there than the tolerance; outliers and all
+//! other points are unchanged.
+
+use nalgebra::{Point3, Rotation3, Vector3};
+
+use super::DefectKind;
+use crate::cloud::PointCloud;
+
+/// What to generate.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SyntheticParams {
+    /// Surface points per cloud (outliers come on top).
+    pub points_per_cloud: usize,
+    /// σ of the Gaussian noise per axis, metres.
+    pub noise_sigma_m: f64,
+    /// Outliers as a fraction of `points_per_cloud`.
+    pub outlier_fraction: f64,
+    /// Displacement below which a point of a changed part counts as unchanged, metres.
+    pub truth_tolerance_m: f64,
+    /// False: both clouds sample the same, unchanged structure.
+    pub with_changes: bool,
+    /// Seed; the two clouds use `seed` and `seed + 1`.
+    pub seed: u64,
+}
+
+impl Default for SyntheticParams {
+    fn default() -> Self {
+        Self {
+            points_per_cloud: 40_000,
+            noise_sigma_m: 0.005,
+            outlier_fraction: 0.001,
+            truth_tolerance_m: 0.03,
+            with_changes: true,
+            seed: 1,
+        }
+    }
+}
+
+/// A change the generator made, for tests to look for.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ExpectedChange {
+    /// Short name (`removed arm`, …).
+    pub name: &'static str,
+    /// The kind a comparison should report.
+    pub kind: DefectKind,
+    /// Where it is (centre of the changed material), metres.
+    pub location: Point3<f64>,
+}
+
+/// A generated pair with truth.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SyntheticPair {
+    /// The reference state.
+    pub reference: PointCloud,
+    /// The current state (same frame).
+    pub current: PointCloud,
+    /// Per reference point: truly changed.
+    pub truth_reference: Vec<bool>,
+    /// Per current point: truly changed.
+    pub truth_current: Vec<bool>,
+    /// The changes made (empty without changes).
+    pub changes: Vec<ExpectedChange>,
+}
+
+/// An oriented box.
+#[derive(Debug, Clone, Copy)]
+struct Cuboid {
+    center: Point3<f64>,
+    rotation: Rotation3<f64>,
+    half: Vector3<f64>,
+}
+
+impl Cuboid {
+    fn aligned(center: [f64; 3], half: [f64; 3]) -> Self {
+        Self { center: Point3::from(center), rotation: Rotation3::identity(), half: Vector3::from(half) }
+    }
+
+    fn area_m2(&self) -> f64 {
+        let h = self.half;
+        8.0 * (h.x * h.y + h.y * h.z + h.z * h.x)
+    }
+
+    /// Rotated by `angle_rad` about the vertical through `pivot`.
+    fn swung(&self, pivot: Point3<f64>, angle_rad: f64) -> Self {
+        let r = Rotation3::from_axis_angle(&Vector3::z_axis(), angle_rad);
+        Self { center: pivot + r * (self.center - pivot), rotation: r * self.rotation, half: self.half }
+    }
+
+    /// A uniform point on the surface, and its local coordinates.
+    fn sample(&self, rng: &mut Rng) -> (Point3<f64>, Vector3<f64>) {
+        let h = self.half;
+        let faces = [h.y * h.z, h.x * h.z, h.x * h.y];
+        let total: f64 = faces.iter().sum();
+        let mut pick = rng.uniform() * total;
+        let mut axis = 2;
+        for (a, area) in faces.iter().enumerate() {
+            if pick < *area {
+                axis = a;
+                break;
+            }
+            pick -= area;
+        }
+        let mut local = Vector3::new(
+            (rng.uniform() * 2.0 - 1.0) * h.x,
+            (rng.uniform() * 2.0 - 1.0) * h.y,
+            (rng.uniform() * 2.0 - 1.0) * h.z,
+        );
+        local[axis] = if rng.uniform() < 0.5 { -h[axis] } else { h[axis] };
+        (self.center + self.rotation * local, local)
+    }
+
+    /// Unsigned distance from `p` to the box's surface.
+    fn surface_distance_m(&self, p: &Point3<f64>) -> f64 {
+        let local = self.rotation.inverse() * (p - self.center);
+        let q = local.abs() - self.half;
+        if q.max() > 0.0 { q.sup(&Vector3::zeros()).norm() } else { -q.max() }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Role {
+    Unchanged,
+    Changed,
+    Wall,
+}
+
+/// The dent: centre on the wall's front face (y = −1.65), radius, depth.
+const DENT_CENTER: [f64; 3] = [0.5, -1.65, 0.7];
+const DENT_RADIUS_M: f64 = 0.4;
+const DENT_DEPTH_M: f64 = 0.12;
+
+/// Depth of the dent at distance `r_m` from its centre (inward, +y).
+fn dent_depth_m(r_m: f64) -> f64 {
+    let flat = 0.75 * DENT_RADIUS_M;
+    if r_m <= flat {
+        DENT_DEPTH_M
+    } else if r_m < DENT_RADIUS_M {
+        DENT_DEPTH_M * (DENT_RADIUS_M - r_m) / (DENT_RADIUS_M - flat)
+    } else {
+        0.0
+    }
+}
+
+fn frame() -> Vec<Cuboid> {
+    let mut parts = Vec::new();
+    for x in [-2.0, 2.0] {
+        for y in [-1.5, 1.5] {
+            parts.push(Cuboid::aligned([x, y, 3.0], [0.1, 0.1, 3.0]));
+        }
+    }
+    for z in [1.5, 3.0, 4.5, 6.0] {
+        for y in [-1.5, 1.5] {
+            parts.push(Cuboid::aligned([0.0, y, z], [2.1, 0.08, 0.08]));
+        }
+        for x in [-2.0, 2.0] {
+            parts.push(Cuboid::aligned([x, 0.0, z], [0.08, 1.6, 0.08]));
+        }
+    }
+    parts
+}
+
+fn wall() -> Cuboid {
+    Cuboid::aligned([0.0, -1.5, 0.7], [1.9, 0.15, 0.7])
+}
+
+const HAMMER_PIVOT: [f64; 3] = [-2.1, 1.5, 2.2];
+const HAMMER_SWING_RAD: f64 = -std::f64::consts::FRAC_PI_4;
+
+fn hammer() -> [Cuboid; 2] {
+    let p = HAMMER_PIVOT;
+    [
+        Cuboid::aligned([p[0] - 0.5, p[1], p[2]], [0.5, 0.04, 0.04]),
+        Cuboid::aligned([p[0] - 1.0, p[1], p[2]], [0.08, 0.15, 0.08]),
+    ]
+}
+
+fn arm() -> Cuboid {
+    Cuboid::aligned([2.7, 1.5, 5.2], [0.6, 0.06, 0.06])
+}
+
+fn added_box() -> Cuboid {
+    Cuboid::aligned([2.3, -1.5, 3.6], [0.2, 0.2, 0.2])
+}
+
+/// Generates a pair.
+pub fn generate(params: &SyntheticParams) -> SyntheticPair {
+    let pivot = Point3::from(HAMMER_PIVOT);
+    let mut common: Vec<(Cuboid, Role)> = frame().into_iter().map(|c| (c, Role::Unchanged)).collect();
+    common.push((wall(), if params.with_changes { Role::Wall } else { Role::Unchanged }));
+    let mut reference_parts = common.clone();
+    let mut current_parts = common;
+    let mut changes = Vec::new();
+    if params.with_changes {
+        reference_parts.push((arm(), Role::Changed));
+        reference_parts.extend(hammer().map(|c| (c, Role::Changed)));
+        current_parts.extend(hammer().map(|c| (c.swung(pivot, HAMMER_SWING_RAD), Role::Changed)));
+        current_parts.push((added_box(), Role::Changed));
+        let head = hammer()[1];
+        let midpoint = Point3::from((head.center.coords + head.swung(pivot, HAMMER_SWING_RAD).center.coords) / 2.0);
+        changes = vec![
+            ExpectedChange { name: "removed arm", kind: DefectKind::Missing, location: arm().center },
+            ExpectedChange { name: "swung hammer", kind: DefectKind::Displaced, location: midpoint },
+            ExpectedChange {
+                name: "dent",
+                kind: DefectKind::Deformed,
+                location: Point3::from(DENT_CENTER) + Vector3::new(0.0, DENT_DEPTH_M / 2.0, 0.0),
+            },
+            ExpectedChange { name: "added box", kind: DefectKind::Added, location: added_box().center },
+        ];
+    }
+    let (reference, truth_reference) = sample_state(&reference_parts, &current_parts, false, params, params.seed);
+    let (current, truth_current) =
+        sample_state(&current_parts, &reference_parts, params.with_changes, params, params.seed.wrapping_add(1));
+    SyntheticPair { reference, current, truth_reference, truth_current, changes }
+}
+
+/// Samples one state; `dented` applies the dent to the wall's front face.
+fn sample_state(
+    parts: &[(Cuboid, Role)],
+    other: &[(Cuboid, Role)],
+    dented: bool,
+    params: &SyntheticParams,
+    seed: u64,
+) -> (PointCloud, Vec<bool>) {
+    let mut rng = Rng(seed.wrapping_mul(0x2545_F491_4F6C_DD1D) ^ 0x5DEE_CE66);
+    let total_area: f64 = parts.iter().map(|(c, _)| c.area_m2()).sum();
+    let dent_center = Point3::from(DENT_CENTER);
+    let mut points: Vec<(Point3<f64>, bool)> = Vec::with_capacity(params.points_per_cloud * 11 / 10);
+    for (cuboid, role) in parts {
+        let n = (params.points_per_cloud as f64 * cuboid.area_m2() / total_area).round() as usize;
+        for _ in 0..n {
+            let (mut p, local) = cuboid.sample(&mut rng);
+            let truth = match role {
+                Role::Unchanged => false,
+                Role::Changed => {
+                    let d = other.iter().map(|(c, _)| c.surface_distance_m(&p)).fold(f64::INFINITY, f64::min);
+                    d > params.truth_tolerance_m
+                }
+                Role::Wall => {
+                    let on_front = (local.y + cuboid.half.y).abs() < 1e-12;
+                    let r = ((p.x - dent_center.x).powi(2) + (p.z - dent_center.z).powi(2)).sqrt();
+                    let depth = if on_front { dent_depth_m(r) } else { 0.0 };
+                    if dented {
+                        p.y += depth;
+                    }
+                    depth > params.truth_tolerance_m
+                }
+            };
+            points.push((p + rng.gaussian_vector(params.noise_sigma_m), truth));
+        }
+    }
+    let outliers = (params.points_per_cloud as f64 * params.outlier_fraction).round() as usize;
+    for _ in 0..outliers {
+        let p = Point3::new(rng.uniform() * 5.0 - 2.5, rng.uniform() * 4.0 - 2.0, rng.uniform() * 6.6 - 0.3);
+        points.push((p, false));
+    }
+    // Fisher–Yates, so input order says nothing about parts.
+    for i in (1..points.len()).rev() {
+        let j = (rng.next_u64() % (i as u64 + 1)) as usize;
+        points.swap(i, j);
+    }
+    let (positions, truth) = points.into_iter().unzip();
+    (PointCloud::new(positions), truth)
+}
+
+/// SplitMix64: tiny, seeded, reproducible on every platform.
+struct Rng(u64);
+
+impl Rng {
+    fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+
+    /// Uniform in [0, 1).
+    fn uniform(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+    }
+
+    /// Standard normal (Box–Muller).
+    fn gaussian(&mut self) -> f64 {
+        let u1 = self.uniform().max(1e-300);
+        let u2 = self.uniform();
+        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+    }
+
+    fn gaussian_vector(&mut self, sigma: f64) -> Vector3<f64> {
+        Vector3::new(self.gaussian(), self.gaussian(), self.gaussian()) * sigma
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_generator_is_reproducible_and_marks_truth_on_every_change() {
+        let params = SyntheticParams { points_per_cloud: 20_000, ..Default::default() };
+        let a = generate(&params);
+        assert_eq!(a, generate(&params));
+        assert_eq!(a.reference.len(), a.truth_reference.len());
+        assert_eq!(a.current.len(), a.truth_current.len());
+        assert_eq!(a.changes.len(), 4);
+        for change in &a.changes {
+            let near = |cloud: &PointCloud, truth: &[bool]| {
+                cloud.positions.iter().zip(truth).filter(|(p, t)| **t && (*p - change.location).norm() < 0.7).count()
+            };
+            let found = near(&a.reference, &a.truth_reference) + near(&a.current, &a.truth_current);
+            assert!(found > 20, "{}: {found} truly changed points", change.name);
+        }
+        let unchanged = generate(&SyntheticParams { with_changes: false, ..params });
+        assert!(unchanged.truth_reference.iter().chain(&unchanged.truth_current).all(|t| !t));
+    }
+
+    #[test]
+    fn the_distance_to_a_box_surface_is_zero_on_it_and_positive_inside_and_out() {
+        let c = Cuboid::aligned([0.0, 0.0, 0.0], [1.0, 0.5, 0.25]);
+        assert!(c.surface_distance_m(&Point3::new(1.0, 0.0, 0.0)) < 1e-12);
+        assert!((c.surface_distance_m(&Point3::new(0.0, 0.0, 0.0)) - 0.25).abs() < 1e-12);
+        assert!((c.surface_distance_m(&Point3::new(2.0, 0.0, 0.0)) - 1.0).abs() < 1e-12);
+    }
+}

@@ -1,0 +1,205 @@
+//! End-to-end tests of the comparison on generated pairs with known changes.
+
+use nalgebra::Point3;
+
+use super::synthetic::{SyntheticPair, SyntheticParams, generate};
+use super::*;
+
+fn run(pair: &SyntheticPair) -> (Comparison, Metrics) {
+    let comparison = compare(&pair.reference, &pair.current, &CompareParams::default()).unwrap();
+    let metrics = metrics::evaluate(
+        &comparison,
+        &pair.reference,
+        &pair.current,
+        &pair.truth_reference,
+        &pair.truth_current,
+        metrics::DEFAULT_COVERAGE,
+    )
+    .unwrap();
+    (comparison, metrics)
+}
+
+fn describe(comparison: &Comparison) -> String {
+    comparison
+        .defects
+        .iter()
+        .map(|d| {
+            format!(
+                "#{} {} at ({:.2}, {:.2}, {:.2}) {}+{} pts, {:.3} m², max {:.3} m",
+                d.id,
+                d.kind.name(),
+                d.centroid.x,
+                d.centroid.y,
+                d.centroid.z,
+                d.reference_points.len(),
+                d.current_points.len(),
+                d.area_m2,
+                d.max_deviation_m
+            )
+        })
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
+/// Every expected change is one defect of its kind within 0.6 m, and there
+/// is no other defect.
+fn assert_changes_found(pair: &SyntheticPair, comparison: &Comparison) {
+    let report = describe(comparison);
+    for change in &pair.changes {
+        let hits = comparison
+            .defects
+            .iter()
+            .filter(|d| d.kind == change.kind && (d.centroid - change.location).norm() < 0.6)
+            .count();
+        assert_eq!(hits, 1, "{} ({:?}) not found once:\n{report}", change.name, change.kind);
+    }
+    assert_eq!(comparison.defects.len(), pair.changes.len(), "false defects:\n{report}");
+}
+
+#[test]
+fn every_change_of_a_lightly_noisy_pair_is_found_as_its_kind_with_high_point_precision_and_recall() {
+    let pair = generate(&SyntheticParams { noise_sigma_m: 0.005, ..Default::default() });
+    let (comparison, metrics) = run(&pair);
+    assert_changes_found(&pair, &comparison);
+    let p = metrics.points;
+    assert!(p.precision >= 0.98 && p.recall >= 0.95, "{p:?}\n{:?}\n{}", comparison.threshold, describe(&comparison));
+    assert_eq!((metrics.defects.precision, metrics.defects.recall), (1.0, 1.0), "{:?}", metrics.defects);
+}
+
+#[test]
+fn every_change_of_a_two_centimetre_noise_pair_is_found_with_high_point_precision_and_recall() {
+    let pair = generate(&SyntheticParams {
+        noise_sigma_m: 0.02,
+        points_per_cloud: 60_000,
+        truth_tolerance_m: 0.06,
+        ..Default::default()
+    });
+    let (comparison, metrics) = run(&pair);
+    assert_changes_found(&pair, &comparison);
+    // Per-point decisions at σ = 2 cm leave a 12 cm dent only ~1.5σ of
+    // margin; recall here is 0.86 (see the module doc of `threshold`).
+    let p = metrics.points;
+    assert!(p.precision >= 0.98 && p.recall >= 0.85, "{p:?}\n{:?}\n{}", comparison.threshold, describe(&comparison));
+}
+
+#[test]
+fn the_automatic_threshold_follows_the_noise_and_is_reported() {
+    let pair = generate(&SyntheticParams { noise_sigma_m: 0.01, ..Default::default() });
+    let (comparison, _) = run(&pair);
+    let t = comparison.threshold;
+    assert!(matches!(t.method, ThresholdMethod::Automatic { floored: false, .. }), "{t:?}");
+    // Two independent samplings: d_n has σ ≈ σ_noise · √(1 + 1/k) plus sampling effects.
+    assert!(t.noise_sigma_m > 0.008 && t.noise_sigma_m < 0.016, "{t:?}");
+    assert!((t.normal_m - 4.0 * t.noise_sigma_m).abs() < 1e-12);
+    assert!(t.gap_m > t.normal_m && t.search_cap_m >= t.gap_m);
+}
+
+#[test]
+fn an_explicit_threshold_is_used_and_reported_as_explicit() {
+    let pair = generate(&SyntheticParams { points_per_cloud: 20_000, ..Default::default() });
+    let params = CompareParams {
+        threshold: ThresholdParams { explicit_m: Some(0.05), ..Default::default() },
+        ..Default::default()
+    };
+    let comparison = compare(&pair.reference, &pair.current, &params).unwrap();
+    assert_eq!(comparison.threshold.method, ThresholdMethod::Explicit);
+    assert_eq!(comparison.threshold.normal_m, 0.05);
+}
+
+#[test]
+fn identical_clouds_give_no_defects_and_zero_distances() {
+    let pair = generate(&SyntheticParams { points_per_cloud: 20_000, ..Default::default() });
+    let comparison = compare(&pair.reference, &pair.reference, &CompareParams::default()).unwrap();
+    assert!(comparison.defects.is_empty(), "{}", describe(&comparison));
+    assert!(comparison.reference.changed.iter().all(|c| !c));
+    assert!(comparison.reference.distances.iter().all(|d| d.nearest.is_some_and(|(nn, _)| nn == 0.0)));
+}
+
+#[test]
+fn an_unchanged_structure_sampled_twice_gives_no_defects() {
+    for sigma in [0.002, 0.02] {
+        let pair = generate(&SyntheticParams { noise_sigma_m: sigma, with_changes: false, ..Default::default() });
+        let (comparison, metrics) = run(&pair);
+        assert!(comparison.defects.is_empty(), "σ {sigma}: {}", describe(&comparison));
+        assert_eq!(metrics.points.false_positives, 0);
+    }
+}
+
+#[test]
+fn per_point_columns_are_in_input_order_and_agree_with_the_defects() {
+    let pair = generate(&SyntheticParams { points_per_cloud: 20_000, ..Default::default() });
+    let (comparison, _) = run(&pair);
+    let columns = comparison.current.columns();
+    assert_eq!(columns.distance_m.len(), pair.current.len());
+    assert_eq!(columns.changed.len(), pair.current.len());
+    for d in &comparison.defects {
+        for &i in &d.current_points {
+            assert_eq!(columns.defect_id[i], d.id as i32);
+            assert_eq!(columns.changed[i], 1);
+        }
+    }
+    let changed: usize = columns.changed.iter().map(|&c| c as usize).sum();
+    assert_eq!(changed, comparison.defects.iter().map(|d| d.current_points.len()).sum::<usize>());
+}
+
+#[test]
+fn the_result_is_the_same_on_one_thread_and_on_two() {
+    let pair = generate(&SyntheticParams { points_per_cloud: 20_000, ..Default::default() });
+    let on = |threads: usize| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(|| compare(&pair.reference, &pair.current, &CompareParams::default()).unwrap())
+    };
+    assert_eq!(on(1), on(2));
+}
+
+#[test]
+fn empty_tiny_and_non_finite_clouds_are_errors_naming_the_cloud() {
+    let good = generate(&SyntheticParams { points_per_cloud: 2000, ..Default::default() }).reference;
+    let empty = PointCloud::default();
+    let error = compare(&good, &empty, &CompareParams::default()).unwrap_err();
+    assert!(matches!(error, CompareError::TooFewPoints { cloud: CloudRole::Current, found: 0, .. }), "{error}");
+    let two = PointCloud::new(vec![Point3::origin(), Point3::new(1.0, 0.0, 0.0)]);
+    let error = compare(&two, &good, &CompareParams::default()).unwrap_err();
+    assert!(error.to_string().contains("reference"), "{error}");
+    let mut nan = good.clone();
+    nan.positions[7].y = f64::NAN;
+    let error = compare(&good, &nan, &CompareParams::default()).unwrap_err();
+    let message = error.to_string();
+    assert!(matches!(error, CompareError::InvalidCloud { cloud: CloudRole::Current, .. }), "{message}");
+    assert!(message.contains("point 7"), "{message}");
+    let bad = CompareParams { neighbours: 2, ..Default::default() };
+    assert!(matches!(compare(&good, &good, &bad), Err(CompareError::InvalidParameter { parameter: "neighbours", .. })));
+}
+
+#[test]
+fn truth_labels_of_the_wrong_length_are_refused_naming_the_cloud() {
+    let pair = generate(&SyntheticParams { points_per_cloud: 5000, ..Default::default() });
+    let comparison = compare(&pair.reference, &pair.current, &CompareParams::default()).unwrap();
+    let short = &pair.truth_current[1..];
+    let error =
+        metrics::evaluate(&comparison, &pair.reference, &pair.current, &pair.truth_reference, short, 0.5).unwrap_err();
+    assert!(matches!(error, CompareError::TruthLength { cloud: CloudRole::Current, .. }), "{error}");
+    assert!(error.to_string().contains("current"));
+    let error =
+        metrics::evaluate(&comparison, &pair.reference, &pair.current, &[], &pair.truth_current, 0.5).unwrap_err();
+    assert!(matches!(error, CompareError::TruthLength { cloud: CloudRole::Reference, found: 0, .. }));
+}
+
+#[test]
+fn perfect_predictions_score_one_and_missed_regions_lower_recall() {
+    let pair = generate(&SyntheticParams { points_per_cloud: 20_000, ..Default::default() });
+    let (comparison, metrics) = run(&pair);
+    assert!(metrics.defects.regions >= 4, "{:?}", metrics.defects);
+    let mut blind = comparison.clone();
+    blind.defects.clear();
+    for side in [&mut blind.reference, &mut blind.current] {
+        side.changed.iter_mut().for_each(|c| *c = false);
+        side.defect_id.iter_mut().for_each(|d| *d = -1);
+    }
+    let m = metrics::evaluate(&blind, &pair.reference, &pair.current, &pair.truth_reference, &pair.truth_current, 0.5)
+        .unwrap();
+    assert_eq!((m.points.recall, m.points.precision, m.defects.recall), (0.0, 1.0, 0.0));
+}
