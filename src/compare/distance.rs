@@ -84,11 +84,51 @@ pub fn measure_all(
     k: usize,
     cap_m: f64,
 ) -> Vec<PointDistance> {
-    queries
+    // Queries run in Morton (Z-curve) order so that consecutive queries
+    // walk the same branches of the tree and stay in cache: on shuffled
+    // input this is several times faster at 1M points. Results go back to
+    // query order.
+    let order = morton_order(queries);
+    let measured: Vec<PointDistance> = order
         .par_iter()
         .with_min_len(GRAIN)
-        .map(|q| measure(q, other_positions, other_normals, other_index, k, cap_m))
-        .collect()
+        .map(|&i| measure(&queries[i as usize], other_positions, other_normals, other_index, k, cap_m))
+        .collect();
+    let mut out = vec![PointDistance { nearest: None, plane: None }; queries.len()];
+    for (&i, d) in order.iter().zip(measured) {
+        out[i as usize] = d;
+    }
+    out
+}
+
+/// Indices of `points` sorted along a Z-order curve over their bounding box
+/// (21 bits an axis), ties by index: a deterministic, cache-friendly order.
+pub fn morton_order(points: &[Point3<f64>]) -> Vec<u32> {
+    let Some(first) = points.first() else {
+        return Vec::new();
+    };
+    let (lo, hi) = points.iter().fold((*first, *first), |(lo, hi), p| (lo.inf(p), hi.sup(p)));
+    let extent = (hi - lo).max().max(f64::MIN_POSITIVE);
+    let scale = ((1u64 << 21) - 1) as f64 / extent;
+    let spread = |v: f64| -> u64 {
+        // Interleave 21 bits with two zero bits between each.
+        let mut x = (v.clamp(0.0, ((1u64 << 21) - 1) as f64)) as u64;
+        x = (x | (x << 32)) & 0x001f_0000_0000_ffff;
+        x = (x | (x << 16)) & 0x001f_0000_ff00_00ff;
+        x = (x | (x << 8)) & 0x100f_00f0_0f00_f00f;
+        x = (x | (x << 4)) & 0x10c3_0c30_c30c_30c3;
+        (x | (x << 2)) & 0x1249_2492_4924_9249
+    };
+    let mut keyed: Vec<(u64, u32)> = points
+        .par_iter()
+        .enumerate()
+        .map(|(i, p)| {
+            let c = (p - lo) * scale;
+            (spread(c.x) | (spread(c.y) << 1) | (spread(c.z) << 2), i as u32)
+        })
+        .collect();
+    keyed.par_sort_unstable();
+    keyed.into_iter().map(|(_, i)| i).collect()
 }
 
 /// Measures one query (see [`measure_all`]).

@@ -24,7 +24,11 @@
 //! their sampling), g the lateral gap allowance (default 4: two independent
 //! samplings leave a point more than 4 median spacings from the other cloud
 //! about once in 65 000 — P = 2^−16 for Poisson sampling) and c the cap
-//! multiplier (default 3).
+//! multiplier (default 6: a deformation deeper than the cap has no
+//! neighbour to be measured against and would read as material missing
+//! and added, so the cap must exceed the deepest dent worth naming; at
+//! 1M points and σ = 5 mm on the synthetic tower, c = 3 gave a 9 cm cap
+//! and a 12 cm dent read as displaced).
 
 use nalgebra::Point3;
 use rayon::prelude::*;
@@ -80,13 +84,13 @@ pub struct ThresholdParams {
     pub spacing_floor: f64,
     /// g (default 4).
     pub gap_spacings: f64,
-    /// c (default 3).
+    /// c (default 6).
     pub cap_multiplier: f64,
 }
 
 impl Default for ThresholdParams {
     fn default() -> Self {
-        Self { explicit_m: None, multiplier: 4.0, spacing_floor: 0.5, gap_spacings: 4.0, cap_multiplier: 3.0 }
+        Self { explicit_m: None, multiplier: 4.0, spacing_floor: 0.5, gap_spacings: 4.0, cap_multiplier: 6.0 }
     }
 }
 
@@ -172,7 +176,7 @@ mod tests {
         assert_eq!(t.method, ThresholdMethod::Automatic { multiplier: 4.0, floored: true });
         assert!((t.normal_m - 0.01).abs() < 1e-12);
         assert!((t.gap_m - (0.01f64.powi(2) + 0.08f64.powi(2)).sqrt()).abs() < 1e-12);
-        assert!((t.search_cap_m - 3.0 * t.gap_m).abs() < 1e-12);
+        assert!((t.search_cap_m - 6.0 * t.gap_m).abs() < 1e-12);
         let explicit = ThresholdParams { explicit_m: Some(0.05), ..Default::default() }.resolve(0.01, 0.02);
         assert_eq!(explicit.method, ThresholdMethod::Explicit);
         assert_eq!(explicit.normal_m, 0.05);
