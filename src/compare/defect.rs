@@ -182,10 +182,10 @@ pub(crate) fn assemble(reference: &Side, current: &Side, gap_m: f64) -> Vec<Defe
     for (a, cluster_a) in reference.clusters.iter().enumerate().filter(|(a, _)| near_ref[*a]) {
         let mut counts = std::collections::BTreeMap::<usize, usize>::new();
         for &i in cluster_a {
-            if let Some((_, j)) = reference.distances[i].nearest {
-                if let Some(b) = cur_owner[j as usize] {
-                    *counts.entry(b).or_default() += 1;
-                }
+            if let Some((_, j)) = reference.distances[i].nearest
+                && let Some(b) = cur_owner[j as usize]
+            {
+                *counts.entry(b).or_default() += 1;
             }
         }
         for (b, cluster_b) in current.clusters.iter().enumerate().filter(|(b, _)| near_cur[*b]) {
