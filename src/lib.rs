@@ -25,6 +25,7 @@
 //!     against ground truth.
 //! * **L2 drivers**
 //!   * [`fs_atomic`] — crash-safe file writes (temporary file + rename).
+//!   * [`report`] — the inspection report of a comparison (JSON and PLYs).
 //! * **L3 wiring**
 //!   * [`cli`] — argument parsing and start-up only.
 
@@ -36,3 +37,4 @@ pub mod fs_atomic;
 pub mod geo;
 pub mod mission;
 pub mod registration;
+pub mod report;

@@ -4,9 +4,12 @@
 //!   plans and meets its coverage goal; outputs are complete and readable;
 //!   bad specs fail with a one-line error and write nothing.
 //! * [`cloud_data`] — reading the real clouds in `../shared/data/` whole.
+//! * [`compare`] — `twinspect compare` end to end on a synthetic pair with
+//!   known changes and transform; bad inputs fail naming the file.
 
 // A failed unwrap in a test is a failed assertion.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 mod cloud_data;
+mod compare;
 mod plan;

@@ -2,6 +2,7 @@
 //! Each subcommand lives in its own file and only glues library calls
 //! together; anything reusable belongs in a library module.
 
+mod compare;
 mod plan;
 
 use clap::{ArgAction, Parser, Subcommand};
@@ -25,6 +26,8 @@ pub struct Cli {
 enum Command {
     /// Plan an orbit inspection from a mission spec and write ground-station exports, coverage and a figure.
     Plan(plan::PlanArgs),
+    /// Align a current point cloud to the reference (ICP with scale), compare them and report the defects.
+    Compare(compare::CompareArgs),
 }
 
 impl Cli {
@@ -41,6 +44,7 @@ impl Cli {
         tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_target(false).init();
         match self.command {
             Command::Plan(args) => plan::run(&args),
+            Command::Compare(args) => compare::run(&args),
         }
     }
 }
