@@ -121,7 +121,7 @@ pub fn run(args: &CompareArgs) -> anyhow::Result<()> {
         comparison: &comparison,
         metrics: summary,
         timings: Timings { read_s, register_s, compare_s },
-    });
+    })?;
     crate::fs_atomic::write_all(&args.out, &files)?;
 
     println!(

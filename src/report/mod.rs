@@ -68,17 +68,17 @@ pub struct ReportInputs<'a> {
 }
 
 /// Renders every report file: `(file name, bytes)`.
-pub fn render(inputs: &ReportInputs<'_>) -> Vec<(String, Vec<u8>)> {
+pub fn render(inputs: &ReportInputs<'_>) -> Result<Vec<(String, Vec<u8>)>, serde_json::Error> {
     let report = report_json(inputs);
-    let mut json = serde_json::to_vec_pretty(&report).unwrap_or_default();
+    let mut json = serde_json::to_vec_pretty(&report)?;
     json.push(b'\n');
     let threshold_m = inputs.comparison.threshold.normal_m;
-    vec![
+    Ok(vec![
         ("report.json".to_string(), json),
         ("deviation_reference.ply".to_string(), deviation_ply(inputs.reference, &inputs.comparison.reference)),
         ("deviation_current.ply".to_string(), deviation_ply(inputs.current_aligned, &inputs.comparison.current)),
         ("deviation.ply".to_string(), coloured_ply(inputs, threshold_m)),
-    ]
+    ])
 }
 
 fn report_json(inputs: &ReportInputs<'_>) -> Value {
