@@ -24,6 +24,9 @@
 //!     grid-DBSCAN defects (missing, added, displaced, deformed) and metrics
 //!     against ground truth.
 //! * **L2 drivers**
+//!   * [`link`] — the MAVLink link layer; for now only recordings: the
+//!     `.tlog` reader (resynchronising after corruption, tolerating unknown
+//!     ids) and the census of a recording.
 //!   * [`fs_atomic`] — crash-safe file writes (temporary file + rename).
 //!   * [`report`] — the inspection report of a comparison (JSON and PLYs).
 //! * **L3 wiring**
@@ -35,6 +38,7 @@ pub mod cloud;
 pub mod compare;
 pub mod fs_atomic;
 pub mod geo;
+pub mod link;
 pub mod mission;
 pub mod registration;
 pub mod report;

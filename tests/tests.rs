@@ -6,6 +6,8 @@
 //! * [`cloud_data`] — reading the real clouds in `../shared/data/` whole.
 //! * [`compare`] — `twinspect compare` end to end on a synthetic pair with
 //!   known changes and transform; bad inputs fail naming the file.
+//! * [`replay`] — `.tlog` reading and the census on the real PX4 and
+//!   ArduSub recordings in `../shared/data/`; `twinspect replay` end to end.
 
 // A failed unwrap in a test is a failed assertion.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
@@ -13,3 +15,4 @@
 mod cloud_data;
 mod compare;
 mod plan;
+mod replay;

@@ -4,6 +4,7 @@
 
 mod compare;
 mod plan;
+mod replay;
 
 use clap::{ArgAction, Parser, Subcommand};
 use tracing_subscriber::EnvFilter;
@@ -28,6 +29,8 @@ enum Command {
     Plan(plan::PlanArgs),
     /// Align a current point cloud to the reference (ICP with scale), compare them and report the defects.
     Compare(compare::CompareArgs),
+    /// Read a MAVLink recording (.tlog) and print its census: messages, rates, vehicle, mission as flown.
+    Replay(replay::ReplayArgs),
 }
 
 impl Cli {
@@ -45,6 +48,7 @@ impl Cli {
         match self.command {
             Command::Plan(args) => plan::run(&args),
             Command::Compare(args) => compare::run(&args),
+            Command::Replay(args) => replay::run(&args),
         }
     }
 }
