@@ -375,7 +375,8 @@ mod tests {
     #[test]
     fn a_flipped_payload_byte_fails_the_crc_and_only_that_record_is_lost() {
         let (mut bytes, starts) = recording(5);
-        bytes[starts[2] + TIMESTAMP_LEN + 8] ^= 0x55;
+        // The last byte of record 2 is its CRC.
+        bytes[starts[3] - 1] ^= 0x55;
         let recording = parse(&bytes);
         assert_eq!(recording.records.len(), 4);
         assert!(recording.stats.crc_failures >= 1);
@@ -401,16 +402,16 @@ mod tests {
     #[test]
     fn an_id_outside_the_dialect_is_counted_as_unknown_and_tolerated() {
         let (mut bytes, _) = recording(2);
-        // A v2 frame with id 410 (PX4's EVENT): CRC cannot be checked.
+        // A v2 frame with an id no dialect we know has (43981): its CRC cannot be checked.
         let mut frame = (T0_US + 30_000).to_be_bytes().to_vec();
-        frame.extend([0xFD, 3, 0, 0, 7, 1, 1, 0x9A, 0x01, 0x00, 1, 2, 3, 0xAA, 0xBB]);
+        frame.extend([0xFD, 3, 0, 0, 7, 1, 1, 0xCD, 0xAB, 0x00, 1, 2, 3, 0xAA, 0xBB]);
         bytes.extend(&frame);
         bytes.extend(record(T0_US + 40_000, MavlinkVersion::V2, &MavMessage::HEARTBEAT(HEARTBEAT_DATA::default())));
         let recording = parse(&bytes);
         assert_eq!(recording.records.len(), 4);
         assert_eq!(recording.stats.unknown_ids, 1);
-        assert_eq!(recording.records[2].msg_id, 410);
-        assert_eq!(recording.records[2].message_name(), "UNKNOWN_410");
+        assert_eq!(recording.records[2].msg_id, 43_981);
+        assert_eq!(recording.records[2].message_name(), "UNKNOWN_43981");
     }
 
     #[test]
