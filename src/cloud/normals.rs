@@ -71,10 +71,23 @@ pub fn estimate(
     estimate_with_index(positions, &index, k, orientation)
 }
 
-/// The normal of the least-squares plane through `points` (the eigenvector
-/// of the smallest eigenvalue of their covariance), or `None` for fewer than
-/// three points.
-pub fn plane_normal<'a>(points: impl Iterator<Item = &'a Point3<f64>> + Clone) -> Option<Vector3<f64>> {
+/// The least-squares plane through a point set.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlaneFit {
+    /// Mean of the points.
+    pub centroid: Point3<f64>,
+    /// Unit normal: the eigenvector of the smallest covariance eigenvalue.
+    pub normal: Vector3<f64>,
+    /// Covariance eigenvalues (sums of squares, not divided by the count), ascending.
+    pub eigenvalues: [f64; 3],
+    /// Points fitted.
+    pub count: usize,
+}
+
+/// Fits the least-squares plane through `points`, or `None` for fewer than
+/// three points. Sums are taken relative to the first point so UTM-sized
+/// coordinates keep their precision.
+pub fn fit_plane<'a>(points: impl Iterator<Item = &'a Point3<f64>> + Clone) -> Option<PlaneFit> {
     let mut count = 0usize;
     let mut first = None;
     let mut sum = Vector3::zeros();
@@ -99,7 +112,17 @@ pub fn plane_normal<'a>(points: impl Iterator<Item = &'a Point3<f64>> + Clone) -
         .iter()
         .enumerate()
         .fold((0, f64::INFINITY), |best, (i, &v)| if v < best.1 { (i, v) } else { best });
-    eigen.eigenvectors.column(smallest).try_normalize(1e-300)
+    let normal = eigen.eigenvectors.column(smallest).try_normalize(1e-300)?;
+    let mut eigenvalues = [eigen.eigenvalues[0], eigen.eigenvalues[1], eigen.eigenvalues[2]];
+    eigenvalues.sort_by(f64::total_cmp);
+    Some(PlaneFit { centroid: origin + mean, normal, eigenvalues, count })
+}
+
+/// The normal of the least-squares plane through `points` (the eigenvector
+/// of the smallest eigenvalue of their covariance), or `None` for fewer than
+/// three points.
+pub fn plane_normal<'a>(points: impl Iterator<Item = &'a Point3<f64>> + Clone) -> Option<Vector3<f64>> {
+    fit_plane(points).map(|fit| fit.normal)
 }
 
 #[cfg(test)]

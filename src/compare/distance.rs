@@ -22,7 +22,7 @@
 //! Owns the measurement only; thresholds and labels are in `threshold` and
 //! the module root.
 
-use nalgebra::{Matrix3, Point3, SymmetricEigen, Vector3};
+use nalgebra::{Point3, Vector3};
 use rayon::prelude::*;
 
 use crate::cloud::SpatialIndex;
@@ -172,39 +172,13 @@ pub fn measure(
 pub fn fit_plane<'a>(
     points: impl Iterator<Item = &'a Point3<f64>> + Clone,
 ) -> Option<(Point3<f64>, Vector3<f64>, f64)> {
-    // Sums relative to the first point keep UTM-sized coordinates precise.
-    let mut first = None;
-    let mut count = 0usize;
-    let mut sum = Vector3::zeros();
-    for p in points.clone() {
-        let origin = *first.get_or_insert(*p);
-        sum += p - origin;
-        count += 1;
-    }
-    let origin = first?;
-    if count < 3 {
-        return None;
-    }
-    let mean = sum / count as f64;
-    let mut covariance = Matrix3::zeros();
-    for p in points {
-        let d = (p - origin) - mean;
-        covariance += d * d.transpose();
-    }
-    let eigen = SymmetricEigen::new(covariance);
-    let (smallest, lambda) = eigen
-        .eigenvalues
-        .iter()
-        .enumerate()
-        .fold((0, f64::INFINITY), |best, (i, &v)| if v < best.1 { (i, v) } else { best });
-    let normal = eigen.eigenvectors.column(smallest).try_normalize(1e-300)?;
+    let fit = crate::cloud::normals::fit_plane(points)?;
+    let [lambda, middle, largest] = fit.eigenvalues;
     // Two vanishing eigenvalues: the points are on a line, no plane.
-    let mut sorted = [eigen.eigenvalues[0], eigen.eigenvalues[1], eigen.eigenvalues[2]];
-    sorted.sort_by(f64::total_cmp);
-    if sorted[1] <= f64::EPSILON * sorted[2].max(f64::MIN_POSITIVE) {
+    if middle <= f64::EPSILON * largest.max(f64::MIN_POSITIVE) {
         return None;
     }
-    Some((origin + mean, normal, (lambda.max(0.0) / count as f64).sqrt()))
+    Some((fit.centroid, fit.normal, (lambda.max(0.0) / fit.count as f64).sqrt()))
 }
 
 /// Orients `normal` along the mean of the given normals when there are any,
