@@ -421,6 +421,13 @@ impl Vehicle {
                 if let Some(reason) = self.infeasible() {
                     self.status_text(MavSeverity::MAV_SEVERITY_CRITICAL, &format!("Mission rejected: {reason}"));
                 }
+                if let Some(distance_m) = self.first_waypoint_too_far() {
+                    // Current PX4 only warns about MIS_DIST_1WP (older releases refused).
+                    self.status_text(
+                        MavSeverity::MAV_SEVERITY_WARNING,
+                        &format!("First waypoint too far away: {distance_m:.0} m"),
+                    );
+                }
                 let _ = now_s;
             }
             MissionEvent::MissionCleared => {
@@ -462,6 +469,22 @@ impl Vehicle {
             return Some("geofence does not contain home".to_string());
         }
         None
+    }
+
+    /// Horizontal distance from home to the first positional item, when it
+    /// exceeds MIS_DIST_1WP (PX4 only; 0 disables the check).
+    fn first_waypoint_too_far(&self) -> Option<f64> {
+        if self.flavour != Flavour::Px4 {
+            return None;
+        }
+        let limit = self.param("MIS_DIST_1WP", 0.0);
+        let first = self
+            .missions
+            .mission()
+            .iter()
+            .find(|i| is_positional(i.command) && i.command != MavCmd::MAV_CMD_NAV_TAKEOFF)?;
+        let distance_m = self.item_position(first).xy().norm();
+        (limit > 0.0 && distance_m > limit).then_some(distance_m)
     }
 
     fn inside_fence(&self, p: &Vector3<f64>) -> bool {

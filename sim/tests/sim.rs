@@ -724,3 +724,33 @@ async fn the_camera_only_node_follows_another_autopilot_and_renders_on_its_missi
     assert!(forward[1].as_f64().unwrap() > 0.99, "looking north at the tower: {forward}");
     let _ = truth;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_first_waypoint_beyond_mis_dist_1wp_is_warned_about_as_px4_does() {
+    let (sim, mut gcs) = start(SimConfig::default()).await;
+    set_param(&mut gcs, "MIS_DIST_1WP", 50.0, MavParamType::MAV_PARAM_TYPE_REAL32).await;
+    let frame = twinspect_sim::geo::Enu::new(sim.home);
+    let far = frame.to_geodetic(&nalgebra::Vector3::new(0.0, 120.0, 0.0));
+    let rel = MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT;
+    let home_e7 = ((sim.home.lat_deg * 1e7).round() as i32, (sim.home.lon_deg * 1e7).round() as i32);
+    let items = [
+        item(MavCmd::MAV_CMD_NAV_TAKEOFF, rel, [0.0, 0.0, 0.0, f32::NAN], home_e7.0, home_e7.1, 10.0),
+        item(
+            MavCmd::MAV_CMD_NAV_WAYPOINT,
+            rel,
+            [0.0; 4],
+            (far.lat_deg * 1e7).round() as i32,
+            (far.lon_deg * 1e7).round() as i32,
+            10.0,
+        ),
+    ];
+    assert_eq!(gcs.upload(&items).await.0, MavMissionResult::MAV_MISSION_ACCEPTED);
+    let warned = gcs
+        .wait_for(Duration::from_secs(2), |_, m| match m {
+            MavMessage::STATUSTEXT(t) if t.text.to_str().unwrap_or("").contains("First waypoint too far") => Some(()),
+            _ => None,
+        })
+        .await;
+    assert!(warned.is_some());
+    sim.shutdown().await;
+}
