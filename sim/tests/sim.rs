@@ -175,6 +175,23 @@ fn item(
     }
 }
 
+/// Uploads `items`, arms, waits until MISSION_CURRENT reports the new total
+/// (PX4 denies an earlier start) and starts the mission.
+async fn upload_arm_and_start(gcs: &mut Gcs, items: &[MISSION_ITEM_INT_DATA]) {
+    assert_eq!(gcs.upload(items).await.0, MavMissionResult::MAV_MISSION_ACCEPTED);
+    assert_eq!(
+        gcs.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]).await,
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    let total = items.len() as u16;
+    gcs.wait_for(Duration::from_secs(5), |_, m| {
+        matches!(m, MavMessage::MISSION_CURRENT(c) if c.total == total).then_some(())
+    })
+    .await
+    .expect("MISSION_CURRENT never reported the new total");
+    assert_eq!(gcs.command(MavCmd::MAV_CMD_MISSION_START, [0.0; 7]).await, MavResult::MAV_RESULT_ACCEPTED);
+}
+
 /// Takeoff to 10 m, a 20 m square with a shot at each corner, land at home.
 fn square_mission(home: twinspect_sim::geo::Geodetic) -> Vec<MISSION_ITEM_INT_DATA> {
     let frame = twinspect_sim::geo::Enu::new(home);
@@ -604,18 +621,7 @@ async fn captures_render_the_scene_from_the_true_pose_and_record_it_in_truth_jso
         items.push(item(MavCmd::MAV_CMD_IMAGE_START_CAPTURE, mis, [0.0, 0.0, 1.0, 0.0], 0, 0, 0.0));
     }
     items.push(item(MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH, mis, [0.0; 4], 0, 0, 0.0));
-    assert_eq!(gcs.upload(&items).await.0, MavMissionResult::MAV_MISSION_ACCEPTED);
-    assert_eq!(
-        gcs.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]).await,
-        MavResult::MAV_RESULT_ACCEPTED
-    );
-    let total = items.len() as u16;
-    gcs.wait_for(Duration::from_secs(5), |_, m| {
-        matches!(m, MavMessage::MISSION_CURRENT(c) if c.total == total).then_some(())
-    })
-    .await
-    .unwrap();
-    assert_eq!(gcs.command(MavCmd::MAV_CMD_MISSION_START, [0.0; 7]).await, MavResult::MAV_RESULT_ACCEPTED);
+    upload_arm_and_start(&mut gcs, &items).await;
     let mut captured = Vec::new();
     gcs.wait_for(Duration::from_secs(40), |_, m| {
         if let MavMessage::CAMERA_IMAGE_CAPTURED(c) = m {
@@ -687,18 +693,7 @@ async fn the_camera_only_node_follows_another_autopilot_and_renders_on_its_missi
         item(MavCmd::MAV_CMD_IMAGE_START_CAPTURE, MavFrame::MAV_FRAME_MISSION, [0.0, 0.0, 1.0, 1.0], 0, 0, 0.0),
         item(MavCmd::MAV_CMD_NAV_LAND, rel, [0.0, 0.0, 0.0, f32::NAN], wlat, wlon, 0.0),
     ];
-    assert_eq!(gcs.upload(&items).await.0, MavMissionResult::MAV_MISSION_ACCEPTED);
-    assert_eq!(
-        gcs.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]).await,
-        MavResult::MAV_RESULT_ACCEPTED
-    );
-    let total = items.len() as u16;
-    gcs.wait_for(Duration::from_secs(5), |_, m| {
-        matches!(m, MavMessage::MISSION_CURRENT(c) if c.total == total).then_some(())
-    })
-    .await
-    .unwrap();
-    assert_eq!(gcs.command(MavCmd::MAV_CMD_MISSION_START, [0.0; 7]).await, MavResult::MAV_RESULT_ACCEPTED);
+    upload_arm_and_start(&mut gcs, &items).await;
     let captured = gcs
         .wait_for(Duration::from_secs(30), |h, m| match m {
             MavMessage::CAMERA_IMAGE_CAPTURED(c) if h.component_id == 100 => Some(c.clone()),
