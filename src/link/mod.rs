@@ -7,4 +7,5 @@
 //! live link (sockets, heartbeats, microservice engines) will join here.
 
 pub mod census;
+pub mod engine;
 pub mod tlog;
