@@ -6,6 +6,8 @@
 //! * [`cloud_data`] — reading the real clouds in `../shared/data/` whole.
 //! * [`compare`] — `twinspect compare` end to end on a synthetic pair with
 //!   known changes and transform; bad inputs fail naming the file.
+//! * [`link`] — the live MAVLink link against the simulated vehicle:
+//!   discovery, statistics, blackout and recovery, corruption, signing.
 //! * [`replay`] — `.tlog` reading and the census on the real PX4 and
 //!   ArduSub recordings in `../shared/data/`; `twinspect replay` end to end.
 
@@ -14,5 +16,6 @@
 
 mod cloud_data;
 mod compare;
+mod link;
 mod plan;
 mod replay;
