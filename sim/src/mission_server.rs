@@ -6,7 +6,7 @@
 //! PX4's behaviour, as its recordings in `shared/data/px4-sitl` show it:
 //! * an upload asks for item 0 with the legacy MISSION_REQUEST and the rest
 //!   with MISSION_REQUEST_INT, re-asking after a timeout, and gives up with
-//!   MAV_MISSION_OPERATION_CANCELLED after five tries;
+//!   MAV_MISSION_OPERATION_CANCELLED after 5 s (20 tries, as PX4);
 //! * items in terrain or local frames are refused with
 //!   MAV_MISSION_UNSUPPORTED_FRAME; NAV_LOITER_TURNS, CONDITION_YAW and
 //!   DO_ORBIT with MAV_MISSION_UNSUPPORTED; positional commands in the
@@ -35,8 +35,10 @@ use crate::config::Flavour;
 
 /// Simulated seconds before an unanswered request is repeated.
 const REQUEST_TIMEOUT_S: f64 = 0.25;
-/// Requests of one item before the upload is abandoned.
-const MAX_TRIES: u32 = 5;
+/// Requests of one item before the upload is abandoned: PX4 re-requests
+/// every 250 ms (MAVLINK_MISSION_RETRY_TIMEOUT_DEFAULT) until its 5 s
+/// protocol timeout (MAVLINK_MISSION_PROTOCOL_TIMEOUT_DEFAULT), 20 tries.
+const MAX_TRIES: u32 = 20;
 /// Simulated seconds from the upload ACK until PX4's navigator takes up the mission.
 const NAVIGATOR_DELAY_S: f64 = 0.4;
 
@@ -108,6 +110,10 @@ pub struct MissionServer {
     mission_id: u32,
     ready_at_s: Option<f64>,
     early_ack: bool,
+    /// The list, peer and count of the last completed upload: a repeat of
+    /// its last item means our ACK was lost, and is answered with the ACK
+    /// again (PX4 since PR #9547).
+    last_completed: Option<(ListKind, (u8, u8), u16)>,
 }
 
 /// Messages to send and what changed.
@@ -130,6 +136,7 @@ impl MissionServer {
             mission_id: 0,
             ready_at_s: None,
             early_ack,
+            last_completed: None,
         }
     }
 
@@ -272,6 +279,13 @@ impl MissionServer {
 
     fn on_item(&mut self, now_s: f64, peer: (u8, u8), item: MISSION_ITEM_INT_DATA, reply: &mut Reply) {
         let Some(upload) = &mut self.upload else {
+            if let Some((kind, last_peer, count)) = self.last_completed
+                && last_peer == peer
+                && ListKind::of(item.mission_type) == Some(kind)
+                && item.seq + 1 == count
+            {
+                reply.messages.push(self.ack(peer, kind.wire(), MavMissionResult::MAV_MISSION_ACCEPTED));
+            }
             return;
         };
         if ListKind::of(item.mission_type) != Some(upload.kind) {
@@ -298,8 +312,9 @@ impl MissionServer {
         if early {
             upload.early_acked = true;
         }
-        let (kind, next) = (upload.kind, upload.items.len() as u16);
+        let (kind, next, count) = (upload.kind, upload.items.len() as u16, upload.count);
         if done {
+            self.last_completed = Some((kind, peer, count));
             let items = self.upload.take().map(|u| u.items).unwrap_or_default();
             self.lists[kind.index()] = items;
             self.after_store(now_s, kind, reply);
@@ -619,12 +634,26 @@ mod tests {
     }
 
     #[test]
+    fn a_repeated_last_item_after_completion_is_acked_again() {
+        let mut server = MissionServer::new(Flavour::Px4, (1, 1), false);
+        server.on_message(0.0, GCS, &count(1));
+        let only =
+            MavMessage::MISSION_ITEM_INT(item(0, MavCmd::MAV_CMD_NAV_TAKEOFF, MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT));
+        let done = server.on_message(0.01, GCS, &only);
+        assert_eq!(ack_result(&done.messages[0]), Some(MavMissionResult::MAV_MISSION_ACCEPTED));
+        // The ACK was lost; the ground station sends the last item again.
+        let again = server.on_message(1.6, GCS, &only);
+        assert_eq!(ack_result(&again.messages[0]), Some(MavMissionResult::MAV_MISSION_ACCEPTED));
+        assert!(again.events.is_empty(), "the list is not stored twice");
+    }
+
+    #[test]
     fn an_unanswered_request_is_repeated_then_the_upload_is_cancelled() {
         let mut server = MissionServer::new(Flavour::Px4, (1, 1), false);
         server.on_message(0.0, GCS, &count(2));
         let mut repeats = 0;
         let mut cancelled = false;
-        for step in 1..40 {
+        for step in 1..100 {
             let r = server.on_tick(f64::from(step) * 0.1);
             repeats += r.messages.iter().filter(|m| requested_seq(m).is_some()).count();
             cancelled |=
