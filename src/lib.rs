@@ -23,10 +23,14 @@
 //!     ways (nearest and normal-projected), the noise-derived threshold,
 //!     grid-DBSCAN defects (missing, added, displaced, deformed) and metrics
 //!     against ground truth.
-//! * **L2 drivers**
-//!   * [`link`] — the MAVLink link layer; for now only recordings: the
-//!     `.tlog` reader (resynchronising after corruption, tolerating unknown
-//!     ids) and the census of a recording.
+//! * **L1 protocol engines and L2 drivers**
+//!   * [`link`] — the MAVLink link layer: framing and signing, the I/O-free
+//!     microservice engines (heartbeat, command, mission transfer,
+//!     parameters, camera, modes, time sync), the live link driver (UDP,
+//!     TCP, serial; heartbeat, liveness, reconnect, statistics), `.tlog`
+//!     recordings and their census.
+//!   * [`vehicle`] — one autopilot's capabilities in MAVSDK's shape:
+//!     action, mission, telemetry, parameters, camera, gimbal.
 //!   * [`fs_atomic`] — crash-safe file writes (temporary file + rename).
 //!   * [`report`] — the inspection report of a comparison (JSON and PLYs).
 //! * **L3 wiring**
@@ -42,3 +46,4 @@ pub mod link;
 pub mod mission;
 pub mod registration;
 pub mod report;
+pub mod vehicle;

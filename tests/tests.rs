@@ -11,6 +11,9 @@
 //! * [`replay`] — `.tlog` reading and the census on the real PX4 and
 //!   ArduSub recordings in `../shared/data/`; `twinspect replay` end to end.
 
+//! * [`vehicle`] — vehicle capabilities against the simulator: actions,
+//!   telemetry, parameters, camera, mission transfer through a lossy link.
+
 // A failed unwrap in a test is a failed assertion.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
@@ -19,3 +22,4 @@ mod compare;
 mod link;
 mod plan;
 mod replay;
+mod vehicle;

@@ -3,8 +3,13 @@
 //! together; anything reusable belongs in a library module.
 
 mod compare;
+mod connect;
+mod params;
 mod plan;
+mod record;
 mod replay;
+mod status;
+mod upload;
 
 use clap::{ArgAction, Parser, Subcommand};
 use tracing_subscriber::EnvFilter;
@@ -31,6 +36,16 @@ enum Command {
     Compare(compare::CompareArgs),
     /// Read a MAVLink recording (.tlog) and print its census: messages, rates, vehicle, mission as flown.
     Replay(replay::ReplayArgs),
+    /// Upload a mission (.plan, plan.json or .waypoints) with its fence and rally points, and verify it by reading it back.
+    Upload(upload::UploadArgs),
+    /// Download the vehicle's mission as QGC WPL 110 text.
+    Download(upload::DownloadArgs),
+    /// Check the vehicle's parameters against a baseline, or apply it.
+    Params(params::ParamsArgs),
+    /// Print the live vehicle state (mode, armed, position, battery, GNSS, link) until interrupted.
+    Status(status::StatusArgs),
+    /// Record the MAVLink traffic to a .tlog until interrupted.
+    Record(record::RecordArgs),
 }
 
 impl Cli {
@@ -49,6 +64,11 @@ impl Cli {
             Command::Plan(args) => plan::run(&args),
             Command::Compare(args) => compare::run(&args),
             Command::Replay(args) => replay::run(&args),
+            Command::Upload(args) => upload::run_upload(&args),
+            Command::Download(args) => upload::run_download(&args),
+            Command::Params(args) => params::run(&args),
+            Command::Status(args) => status::run(&args),
+            Command::Record(args) => record::run(&args),
         }
     }
 }
