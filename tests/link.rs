@@ -145,3 +145,63 @@ async fn frames_signed_with_another_key_are_rejected() {
     assert_eq!(heartbeats_heard(&vehicle, Duration::from_millis(2500)).await, 0);
     assert!(vehicle.stats().signature_rejections >= 2);
 }
+
+/// Frames of the messages the agent turns into state, each mutated at one
+/// random byte, then random bytes: nothing on the way from bytes to
+/// telemetry and liveness may panic.
+#[test]
+fn seeded_corrupt_frames_never_panic_the_path_from_bytes_to_vehicle_state() {
+    use mavlink::dialects::ardupilotmega::{
+        ATTITUDE_QUATERNION_DATA, GLOBAL_POSITION_INT_DATA, GPS_RAW_INT_DATA, HEARTBEAT_DATA, MISSION_CURRENT_DATA,
+        STATUSTEXT_DATA, SYS_STATUS_DATA,
+    };
+    use twinspect::link::frame::{Decoded, FrameDecoder};
+    use twinspect::link::heartbeat::{HeartbeatConfig, HeartbeatMonitor};
+    use twinspect::vehicle::telemetry::TelemetryState;
+
+    let messages = [
+        MavMessage::HEARTBEAT(HEARTBEAT_DATA { autopilot: MavAutopilot::MAV_AUTOPILOT_PX4, ..Default::default() }),
+        MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA::default()),
+        MavMessage::ATTITUDE_QUATERNION(ATTITUDE_QUATERNION_DATA { q1: 1.0, ..Default::default() }),
+        MavMessage::GPS_RAW_INT(GPS_RAW_INT_DATA::default()),
+        MavMessage::SYS_STATUS(SYS_STATUS_DATA::default()),
+        MavMessage::MISSION_CURRENT(MISSION_CURRENT_DATA::default()),
+        MavMessage::STATUSTEXT(STATUSTEXT_DATA::default()),
+    ];
+    let mut state = 0x2545_F491_4F6C_DD1D_u64;
+    let mut next = move || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        state
+    };
+    let mut decoder = FrameDecoder::new();
+    let mut telemetry = TelemetryState::default();
+    let mut monitor = HeartbeatMonitor::new(HeartbeatConfig::default());
+    let start = std::time::Instant::now();
+    let mut decoded = 0;
+    for round in 0..20_000u64 {
+        let message = &messages[(next() % messages.len() as u64) as usize];
+        let mut bytes = Vec::new();
+        let header = mavlink::MavHeader { system_id: 1, component_id: 1, sequence: round as u8 };
+        mavlink::write_versioned_msg(&mut bytes, mavlink::MavlinkVersion::V2, header, message).unwrap();
+        let at = (next() % bytes.len() as u64) as usize;
+        bytes[at] = next() as u8;
+        if round % 5 == 0 {
+            bytes.extend((0..next() % 64).map(|_| next() as u8));
+        }
+        let now = start + Duration::from_millis(round);
+        for frame in decoder.push_stream(&bytes) {
+            if let Decoded::Message { message, system_id, component_id, .. } = frame {
+                decoded += 1;
+                telemetry.apply(&message);
+                monitor.on_message(twinspect::link::Component::new(system_id, component_id), &message, now);
+            }
+        }
+        monitor.on_tick(now);
+    }
+    // Mutations that hit a byte outside the CRC span (or rewrite it to
+    // itself) leave frames valid, so some decode.
+    assert!(decoded > 0);
+    assert!(decoder.errors().crc_failures > 1000, "{:?}", decoder.errors());
+}

@@ -6,6 +6,8 @@
 //! * [`cloud_data`] — reading the real clouds in `../shared/data/` whole.
 //! * [`compare`] — `twinspect compare` end to end on a synthetic pair with
 //!   known changes and transform; bad inputs fail naming the file.
+//! * [`ground_station`] — `upload`, `download`, `params check|apply`,
+//!   `status` and `record` through the binary against the simulator.
 //! * [`link`] — the live MAVLink link against the simulated vehicle:
 //!   discovery, statistics, blackout and recovery, corruption, signing.
 //! * [`replay`] — `.tlog` reading and the census on the real PX4 and
@@ -19,6 +21,7 @@
 
 mod cloud_data;
 mod compare;
+mod ground_station;
 mod link;
 mod plan;
 mod replay;
