@@ -164,3 +164,44 @@ async fn parameters_are_listed_and_set_with_each_firmwares_encoding() {
         sim.shutdown().await;
     }
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_vehicle_clock_maps_boot_time_onto_ours_within_its_stated_uncertainty() {
+    use twinspect::link::timesync::TimeSyncConfig;
+    let sim = SimVehicle::spawn(SimConfig::default(), None).await.unwrap();
+    let vehicle = connect(&sim, VehicleConfig::default()).await;
+    let config = TimeSyncConfig { request_interval: Duration::from_millis(100), ..TimeSyncConfig::default() };
+    let clock = vehicle.start_clock(config);
+    let mut estimate = clock.estimate();
+    tokio::time::timeout(Duration::from_secs(5), estimate.wait_for(|e| e.is_some_and(|e| e.samples >= 5)))
+        .await
+        .unwrap()
+        .unwrap();
+    let e = estimate.borrow().unwrap();
+    assert!(e.uncertainty_ns < 5_000_000, "loopback round trips are well under 10 ms: {e:?}");
+    // A fresh GLOBAL_POSITION_INT's boot time maps to about when it arrived.
+    let mut rx = vehicle.link().subscribe();
+    let (boot_ms, arrived) = loop {
+        let r = rx.recv().await.unwrap();
+        if let mavlink::dialects::ardupilotmega::MavMessage::GLOBAL_POSITION_INT(p) = r.message {
+            break (p.time_boot_ms, r.at);
+        }
+    };
+    let mapped = clock.vehicle_boot_ms_to_local(boot_ms).unwrap();
+    let error_ms = if mapped > arrived { (mapped - arrived).as_secs_f64() } else { (arrived - mapped).as_secs_f64() } * 1e3;
+    // Boot time has 1 ms resolution and the sample is stamped before it is sent.
+    assert!(error_ms < 15.0, "mapped {error_ms:.2} ms from its arrival");
+    // SYSTEM_TIME comes at 1 Hz and gives the vehicle's UTC.
+    let mut utc_us = None;
+    for _ in 0..30 {
+        utc_us = clock.vehicle_boot_ms_to_utc_us(boot_ms);
+        if utc_us.is_some() {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    let now_us = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_micros() as u64;
+    let utc_us = utc_us.expect("no SYSTEM_TIME within 3 s");
+    assert!(now_us.abs_diff(utc_us) < 5_000_000, "the vehicle's UTC is the simulator's wall clock");
+    sim.shutdown().await;
+}

@@ -11,6 +11,7 @@
 
 pub mod action;
 pub mod camera;
+pub mod clock;
 pub mod gimbal;
 pub mod mission;
 pub mod param;
