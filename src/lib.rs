@@ -29,6 +29,10 @@
 //!     ids) and the census of a recording.
 //!   * [`fs_atomic`] — crash-safe file writes (temporary file + rename).
 //!   * [`report`] — the inspection report of a comparison (JSON and PLYs).
+//!   * [`inspection`] — the comparison pipeline of two files (read, align,
+//!     compare, render), shared by `compare` and `inspect`.
+//!   * [`store`] — the reference store: assets, models (hashed copies),
+//!     baselines and inspections in an embedded SQLite database.
 //! * **L3 wiring**
 //!   * [`cli`] — argument parsing and start-up only.
 
@@ -38,7 +42,9 @@ pub mod cloud;
 pub mod compare;
 pub mod fs_atomic;
 pub mod geo;
+pub mod inspection;
 pub mod link;
 pub mod mission;
 pub mod registration;
 pub mod report;
+pub mod store;

@@ -1,19 +1,15 @@
 //! `twinspect compare REFERENCE CURRENT --out DIR`: read two point clouds of
 //! the same structure, align the current one to the reference (ICP with
 //! scale), compare them point by point, and write the report — all files or,
-//! on any error, none.
+//! on any error, none. The pipeline is [`crate::inspection::compare_files`];
+//! `twinspect inspect` shares it, its options ([`CompareFlags`]) and the
+//! summary printed here ([`print_outcome`]).
 
 use std::path::{Path, PathBuf};
-use std::time::Instant;
 
-use anyhow::Context;
 use clap::Args;
-use sha2::{Digest, Sha256};
 
-use crate::cloud::{self, PointCloud};
-use crate::compare::{self, CompareParams};
-use crate::registration::{self, InitialGuess, RegistrationConfig};
-use crate::report::{self, InputFile, ReportInputs, Timings};
+use crate::inspection::{self, CompareOptions, CompareOutcome, TruthFiles};
 
 /// Arguments of `twinspect compare`.
 #[derive(Debug, Args)]
@@ -25,6 +21,13 @@ pub struct CompareArgs {
     /// Output folder for report.json and the deviation PLYs (created if missing).
     #[arg(long, short)]
     out: PathBuf,
+    #[command(flatten)]
+    flags: CompareFlags,
+}
+
+/// The comparison options `compare` and `inspect` share.
+#[derive(Debug, Args)]
+pub struct CompareFlags {
     /// Normal-distance threshold, metres (default: chosen from the aligned clouds' noise).
     #[arg(long)]
     threshold_m: Option<f64>,
@@ -42,88 +45,34 @@ pub struct CompareArgs {
     truth_current: Option<PathBuf>,
 }
 
-fn read_cloud(path: &Path) -> anyhow::Result<(PointCloud, InputFile)> {
-    let bytes = std::fs::read(path).with_context(|| format!("cannot read point cloud {}", path.display()))?;
-    let sha256 = format!("{:x}", Sha256::digest(&bytes));
-    let cloud = cloud::read(path)?;
-    if cloud.len() < 10 {
-        anyhow::bail!("{}: {} points; a comparison needs at least 10", path.display(), cloud.len());
+impl CompareFlags {
+    /// The library's options.
+    pub fn options(&self) -> CompareOptions {
+        let truth = match (&self.truth_reference, &self.truth_current) {
+            (Some(reference), Some(current)) => {
+                Some(TruthFiles { reference: reference.clone(), current: current.clone() })
+            }
+            _ => None,
+        };
+        CompareOptions {
+            threshold_m: self.threshold_m,
+            estimate_scale: !self.no_scale,
+            start_at_identity: self.aligned,
+            truth,
+        }
     }
-    let file = InputFile { path: path.display().to_string(), sha256, points: cloud.len() };
-    Ok((cloud, file))
-}
-
-/// Reads one 0/1 label per line.
-fn read_labels(path: &Path) -> anyhow::Result<Vec<bool>> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read labels {}", path.display()))?;
-    text.lines()
-        .enumerate()
-        .filter(|(_, l)| !l.trim().is_empty())
-        .map(|(i, l)| match l.trim() {
-            "0" => Ok(false),
-            "1" => Ok(true),
-            other => anyhow::bail!("{}:{}: expected 0 or 1, found {other:?}", path.display(), i + 1),
-        })
-        .collect()
 }
 
 pub fn run(args: &CompareArgs) -> anyhow::Result<()> {
-    let started = Instant::now();
-    let ((reference, reference_file), (current, current_file)) =
-        (read_cloud(&args.reference)?, read_cloud(&args.current)?);
-    let truth = match (&args.truth_reference, &args.truth_current) {
-        (Some(r), Some(c)) => Some((read_labels(r)?, read_labels(c)?)),
-        _ => None,
-    };
-    let read_s = started.elapsed().as_secs_f64();
+    let outcome = inspection::compare_files(&args.reference, &args.current, &args.flags.options())?;
+    crate::fs_atomic::write_all(&args.out, &outcome.files)?;
+    print_outcome(&outcome, &args.out);
+    Ok(())
+}
 
-    let started = Instant::now();
-    let config = RegistrationConfig {
-        estimate_scale: !args.no_scale,
-        initial: if args.aligned { InitialGuess::Identity } else { InitialGuess::Auto },
-        ..RegistrationConfig::default()
-    };
-    let registration = registration::register(&reference, &current, &config)
-        .with_context(|| format!("aligning {} to {}", args.current.display(), args.reference.display()))?;
-    let current_aligned = current.transformed(&registration.reference_from_current);
-    let register_s = started.elapsed().as_secs_f64();
-    tracing::info!(
-        scale = registration.scale,
-        rmse_m = registration.rmse_m,
-        converged = registration.converged,
-        "aligned"
-    );
-
-    let started = Instant::now();
-    let mut params = CompareParams::default();
-    params.threshold.explicit_m = args.threshold_m;
-    let comparison = compare::compare(&reference, &current_aligned, &params)?;
-    let compare_s = started.elapsed().as_secs_f64();
-
-    let metrics = match &truth {
-        Some((truth_reference, truth_current)) => Some(compare::metrics::evaluate(
-            &comparison,
-            &reference,
-            &current_aligned,
-            truth_reference,
-            truth_current,
-            compare::metrics::DEFAULT_COVERAGE,
-        )?),
-        None => None,
-    };
-    let summary = metrics;
-    let files = report::render(&ReportInputs {
-        reference_file,
-        current_file,
-        reference: &reference,
-        current_aligned: &current_aligned,
-        registration: &registration,
-        comparison: &comparison,
-        metrics: summary,
-        timings: Timings { read_s, register_s, compare_s },
-    })?;
-    crate::fs_atomic::write_all(&args.out, &files)?;
-
+/// Prints the alignment, threshold, defects, metrics and timings of a comparison whose report went to `out`.
+pub fn print_outcome(outcome: &CompareOutcome, out: &Path) {
+    let (registration, comparison) = (&outcome.registration, &outcome.comparison);
     println!(
         "aligned: scale {:.5}, RMSE {:.4} m, {:.1} % inliers{}",
         registration.scale,
@@ -146,16 +95,19 @@ pub fn run(args: &CompareArgs) -> anyhow::Result<()> {
             d.max_deviation_m
         );
     }
-    if let Some(m) = &summary {
+    if let Some(m) = &outcome.metrics {
         println!(
             "vs ground truth: point precision {:.3}, recall {:.3}; defect precision {:.2}, recall {:.2}",
             m.points.precision, m.points.recall, m.defects.precision, m.defects.recall
         );
     }
+    let t = &outcome.timings;
     println!(
-        "times: read {read_s:.2} s, register {register_s:.2} s, compare {compare_s:.2} s; wrote {} files to {}",
-        files.len(),
-        args.out.display()
+        "times: read {:.2} s, register {:.2} s, compare {:.2} s; wrote {} files to {}",
+        t.read_s,
+        t.register_s,
+        t.compare_s,
+        outcome.files.len(),
+        out.display()
     );
-    Ok(())
 }
