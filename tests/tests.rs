@@ -8,6 +8,8 @@
 //!   known changes and transform; bad inputs fail naming the file.
 //! * [`replay`] — `.tlog` reading and the census on the real PX4 and
 //!   ArduSub recordings in `../shared/data/`; `twinspect replay` end to end.
+//! * [`store`] — the reference store end to end: `baseline set`, `inspect`,
+//!   `store history`; no baseline or a tampered reference writes nothing.
 
 // A failed unwrap in a test is a failed assertion.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
@@ -16,3 +18,4 @@ mod cloud_data;
 mod compare;
 mod plan;
 mod replay;
+mod store;

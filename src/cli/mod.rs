@@ -2,9 +2,12 @@
 //! Each subcommand lives in its own file and only glues library calls
 //! together; anything reusable belongs in a library module.
 
+mod baseline;
 mod compare;
+mod inspect;
 mod plan;
 mod replay;
+mod store;
 
 use clap::{ArgAction, Parser, Subcommand};
 use tracing_subscriber::EnvFilter;
@@ -31,6 +34,12 @@ enum Command {
     Compare(compare::CompareArgs),
     /// Read a MAVLink recording (.tlog) and print its census: messages, rates, vehicle, mission as flown.
     Replay(replay::ReplayArgs),
+    /// The reference store: add and list assets, show an asset's history.
+    Store(store::StoreArgs),
+    /// Set or list the reference model (baseline) of the store's assets.
+    Baseline(baseline::BaselineArgs),
+    /// Compare a current model with the asset's stored reference, write the report and record the inspection.
+    Inspect(inspect::InspectArgs),
 }
 
 impl Cli {
@@ -49,6 +58,9 @@ impl Cli {
             Command::Plan(args) => plan::run(&args),
             Command::Compare(args) => compare::run(&args),
             Command::Replay(args) => replay::run(&args),
+            Command::Store(args) => store::run(&args),
+            Command::Baseline(args) => baseline::run(&args),
+            Command::Inspect(args) => inspect::run(&args),
         }
     }
 }
