@@ -33,6 +33,10 @@
 //!     action, mission, telemetry, parameters, camera, gimbal.
 //!   * [`fs_atomic`] — crash-safe file writes (temporary file + rename).
 //!   * [`report`] — the inspection report of a comparison (JSON and PLYs).
+//!   * [`inspection`] — the comparison pipeline of two files (read, align,
+//!     compare, render), shared by `compare` and `inspect`.
+//!   * [`store`] — the reference store: assets, models (hashed copies),
+//!     baselines and inspections in an embedded SQLite database.
 //! * **L3 wiring**
 //!   * [`cli`] — argument parsing and start-up only.
 
@@ -42,8 +46,10 @@ pub mod cloud;
 pub mod compare;
 pub mod fs_atomic;
 pub mod geo;
+pub mod inspection;
 pub mod link;
 pub mod mission;
 pub mod registration;
 pub mod report;
+pub mod store;
 pub mod vehicle;

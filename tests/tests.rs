@@ -12,7 +12,8 @@
 //!   discovery, statistics, blackout and recovery, corruption, signing.
 //! * [`replay`] — `.tlog` reading and the census on the real PX4 and
 //!   ArduSub recordings in `../shared/data/`; `twinspect replay` end to end.
-
+//! * [`store`] — the reference store end to end: `baseline set`, `inspect`,
+//!   `store history`; no baseline or a tampered reference writes nothing.
 //! * [`vehicle`] — vehicle capabilities against the simulator: actions,
 //!   telemetry, parameters, camera, mission transfer through a lossy link.
 
@@ -25,4 +26,5 @@ mod ground_station;
 mod link;
 mod plan;
 mod replay;
+mod store;
 mod vehicle;

@@ -2,13 +2,16 @@
 //! Each subcommand lives in its own file and only glues library calls
 //! together; anything reusable belongs in a library module.
 
+mod baseline;
 mod compare;
 mod connect;
+mod inspect;
 mod params;
 mod plan;
 mod record;
 mod replay;
 mod status;
+mod store;
 mod upload;
 
 use clap::{ArgAction, Parser, Subcommand};
@@ -46,6 +49,12 @@ enum Command {
     Status(status::StatusArgs),
     /// Record the MAVLink traffic to a .tlog until interrupted.
     Record(record::RecordArgs),
+    /// The reference store: add and list assets, show an asset's history.
+    Store(store::StoreArgs),
+    /// Set or list the reference model (baseline) of the store's assets.
+    Baseline(baseline::BaselineArgs),
+    /// Compare a current model with the asset's stored reference, write the report and record the inspection.
+    Inspect(inspect::InspectArgs),
 }
 
 impl Cli {
@@ -69,6 +78,9 @@ impl Cli {
             Command::Params(args) => params::run(&args),
             Command::Status(args) => status::run(&args),
             Command::Record(args) => record::run(&args),
+            Command::Store(args) => store::run(&args),
+            Command::Baseline(args) => baseline::run(&args),
+            Command::Inspect(args) => inspect::run(&args),
         }
     }
 }
