@@ -129,6 +129,26 @@ fn replay_prints_the_census_as_json() {
 }
 
 #[test]
+fn replay_decodes_the_real_px4_flight_into_states_that_arm_fly_the_mission_and_land() {
+    let output = Command::new(env!("CARGO_BIN_EXE_twinspect"))
+        .args(["-q", "replay", "--json", "--states"])
+        .arg(shared("px4-sitl/gcs-orbit-mission.tlog"))
+        .output()
+        .unwrap();
+    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    let json: Value = serde_json::from_slice(&output.stdout).unwrap();
+    let states = json["states"].as_array().unwrap();
+    assert!(states.len() > 10, "one state a second of the flight");
+    let modes: Vec<&str> = states.iter().filter_map(|s| s["mode"].as_str()).collect();
+    assert!(modes.contains(&"Mission"), "{modes:?}");
+    assert!(states.iter().any(|s| s["armed"] == true));
+    let altitudes: Vec<f64> = states.iter().filter_map(|s| s["position"]["relative_alt_m"].as_f64()).collect();
+    let highest = altitudes.iter().cloned().fold(f64::MIN, f64::max);
+    assert!(highest > 5.0, "the flight climbs: {highest}");
+    assert!(altitudes.last().unwrap().abs() < 1.0, "and lands: {:?}", altitudes.last());
+}
+
+#[test]
 fn replay_of_a_missing_file_fails_naming_it() {
     let output = Command::new(env!("CARGO_BIN_EXE_twinspect"))
         .args(["-q", "replay", "/nonexistent/flight.tlog"])
