@@ -7,5 +7,6 @@
 //! live link (sockets, heartbeats, microservice engines) will join here.
 
 pub mod census;
+pub mod command;
 pub mod engine;
 pub mod tlog;
