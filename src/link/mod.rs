@@ -9,4 +9,5 @@
 pub mod census;
 pub mod command;
 pub mod engine;
+pub mod mission_transfer;
 pub mod tlog;
