@@ -7,5 +7,7 @@
 //! live link (sockets, heartbeats, microservice engines) will join here.
 
 pub mod census;
+pub mod command;
 pub mod engine;
+pub mod mission_transfer;
 pub mod tlog;
