@@ -8,4 +8,6 @@
 
 pub mod census;
 pub mod engine;
+pub mod heartbeat;
+pub mod modes;
 pub mod tlog;
