@@ -10,4 +10,5 @@ pub mod census;
 pub mod engine;
 pub mod heartbeat;
 pub mod modes;
+pub mod timesync;
 pub mod tlog;
