@@ -10,5 +10,6 @@ pub mod census;
 pub mod engine;
 pub mod heartbeat;
 pub mod modes;
+pub mod param;
 pub mod timesync;
 pub mod tlog;
