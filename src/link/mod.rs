@@ -6,6 +6,7 @@
 //! recording (who sent what, how often, and the mission as flown). The
 //! live link (sockets, heartbeats, microservice engines) will join here.
 
+pub mod camera;
 pub mod census;
 pub mod engine;
 pub mod heartbeat;
