@@ -23,6 +23,7 @@ pub mod baseline;
 pub mod coverage;
 pub mod energy;
 pub mod export;
+pub mod import;
 pub mod items;
 pub mod path;
 pub mod planner;
