@@ -62,10 +62,12 @@ fn px4_defaults() -> Vec<(&'static str, MavParamType, f64)> {
         ("COM_DL_LOSS_T", I, 10.0),
         ("COM_LOW_BAT_ACT", I, 0.0),
         ("COM_OBL_RC_ACT", I, 0.0),
+        ("COM_OF_LOSS_T", F, 1.0),
         ("GF_ACTION", I, 2.0),
         ("GF_MAX_HOR_DIST", F, 0.0),
         ("GF_MAX_VER_DIST", F, 0.0),
         ("MAV_1_CONFIG", I, 0.0),
+        ("MAV_1_FORWARD", I, 0.0),
         ("MAV_1_MODE", I, 2.0),
         ("MAV_1_RATE", I, 0.0),
         ("MAV_SYS_ID", I, 1.0),
@@ -94,17 +96,32 @@ fn ardupilot_defaults() -> Vec<(&'static str, MavParamType, f64)> {
     use MavParamType::{MAV_PARAM_TYPE_INT8 as I8, MAV_PARAM_TYPE_INT16 as I16, MAV_PARAM_TYPE_REAL32 as F};
     vec![
         ("BATT_CAPACITY", MavParamType::MAV_PARAM_TYPE_INT32, 22000.0),
+        ("BATT_CRT_VOLT", F, 0.0),
         ("BATT_FS_CRT_ACT", I8, 1.0),
         ("BATT_FS_LOW_ACT", I8, 2.0),
+        ("BATT_FS_VOLTSRC", I8, 0.0),
         ("BATT_LOW_MAH", MavParamType::MAV_PARAM_TYPE_INT32, 0.0),
+        ("BATT_LOW_VOLT", F, 10.5),
         ("CAM1_TYPE", I8, 0.0),
         ("FENCE_ACTION", I8, 1.0),
+        ("FENCE_ALT_MAX", F, 100.0),
         ("FENCE_ENABLE", I8, 0.0),
+        ("FENCE_RADIUS", F, 300.0),
+        ("FENCE_TYPE", I8, 7.0),
         ("FS_GCS_ENABLE", I8, 0.0),
         ("FS_GCS_TIMEOUT", F, 5.0),
+        ("FS_OPTIONS", MavParamType::MAV_PARAM_TYPE_INT32, 16.0),
         ("RTL_ALT", I16, 1500.0),
+        ("RTL_CONE_SLOPE", F, 3.0),
         ("SERIAL2_BAUD", MavParamType::MAV_PARAM_TYPE_INT32, 57.0),
         ("SERIAL2_PROTOCOL", I8, 2.0),
+        ("SR2_EXT_STAT", I16, 0.0),
+        ("SR2_EXTRA1", I16, 0.0),
+        ("SR2_EXTRA2", I16, 0.0),
+        ("SR2_EXTRA3", I16, 0.0),
+        ("SR2_POSITION", I16, 0.0),
+        ("SR2_RAW_SENS", I16, 0.0),
+        ("SR2_RC_CHAN", I16, 0.0),
         ("SYSID_THISMAV", I16, 1.0),
         ("WPNAV_ACCEL", F, 250.0),
         ("WPNAV_RADIUS", F, 200.0),
@@ -262,5 +279,64 @@ mod tests {
         assert_eq!(table.set("NOPE", 1.0), Err(ParamError::Unknown("NOPE".to_string())));
         assert!(matches!(table.set("FENCE_ACTION", 300.0), Err(ParamError::OutOfRange { .. })));
         assert!(matches!(table.set("FENCE_ACTION", 1.5), Err(ParamError::OutOfRange { .. })));
+    }
+
+    fn files_under(dir: &Path, out: &mut Vec<PathBuf>) {
+        for entry in std::fs::read_dir(dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.is_dir() {
+                files_under(&path, out);
+            } else {
+                out.push(path);
+            }
+        }
+    }
+
+    /// The baselines in `firmware-config/` are read with a parser of its
+    /// own (this crate does not depend on `twinspect`): comment and blank
+    /// lines skipped, PX4 `.params` lines tab-separated with the name in
+    /// column 3 and the MAV_PARAM_TYPE in column 5, ArduPilot `.parm` lines
+    /// `NAME,VALUE` or `NAME VALUE`.
+    #[test]
+    fn every_parameter_a_firmware_config_baseline_names_is_in_the_matching_table() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../firmware-config");
+        let mut files = Vec::new();
+        files_under(&root, &mut files);
+        files.sort();
+        let mut checked = 0;
+        for path in &files {
+            let flavour = match path.extension().and_then(|e| e.to_str()) {
+                Some("params") => Flavour::Px4,
+                Some("parm") => Flavour::Ardupilot,
+                Some("md") => continue,
+                _ => panic!("{}: neither a baseline (.params, .parm) nor documentation (.md)", path.display()),
+            };
+            let table = ParamTable::new(flavour, None);
+            let text = std::fs::read_to_string(path).unwrap();
+            for (index, line) in text.lines().enumerate() {
+                let at = format!("{}:{}", path.display(), index + 1);
+                let line = line.trim();
+                if line.is_empty() || line.starts_with('#') {
+                    continue;
+                }
+                let (name, type_code) = match flavour {
+                    Flavour::Px4 => {
+                        let columns: Vec<&str> = line.split('\t').collect();
+                        assert_eq!(columns.len(), 5, "{at}: expected 5 tab-separated columns");
+                        (columns[2], Some(columns[4].parse::<u32>().unwrap()))
+                    }
+                    Flavour::Ardupilot => (line.split([',', ' ', '\t']).next().unwrap(), None),
+                };
+                let position = table
+                    .index_of(name)
+                    .unwrap_or_else(|| panic!("{at}: {name} is not in the simulator's {flavour:?} table"));
+                if let Some(code) = type_code {
+                    let kind = table.params[position].kind;
+                    assert_eq!(kind as u32, code, "{at}: {name} is {kind:?} in the simulator");
+                }
+                checked += 1;
+            }
+        }
+        assert!(checked >= 40, "only {checked} baseline parameters found under {}", root.display());
     }
 }
