@@ -6,6 +6,8 @@
 //! * [`cloud_data`] — reading the real clouds in `../shared/data/` whole.
 //! * [`compare`] — `twinspect compare` end to end on a synthetic pair with
 //!   known changes and transform; bad inputs fail naming the file.
+//! * [`firmware_config`] — every baseline in `firmware-config/` parses,
+//!   round-trips, stays in its documented ranges and fits every mission.
 //! * [`replay`] — `.tlog` reading and the census on the real PX4 and
 //!   ArduSub recordings in `../shared/data/`; `twinspect replay` end to end.
 
@@ -14,5 +16,6 @@
 
 mod cloud_data;
 mod compare;
+mod firmware_config;
 mod plan;
 mod replay;

@@ -8,4 +8,5 @@
 
 pub mod census;
 pub mod engine;
+pub mod param_file;
 pub mod tlog;
