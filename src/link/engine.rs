@@ -14,7 +14,7 @@
 
 use std::time::Instant;
 
-use mavlink::ardupilotmega::MavMessage;
+use mavlink::dialects::ardupilotmega::MavMessage;
 
 /// A MAVLink component address: who sent a message, or whom it is for.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
