@@ -6,6 +6,8 @@
 //! * [`cloud_data`] — reading the real clouds in `../shared/data/` whole.
 //! * [`compare`] — `twinspect compare` end to end on a synthetic pair with
 //!   known changes and transform; bad inputs fail naming the file.
+//! * [`firmware_config`] — every baseline in `firmware-config/` parses,
+//!   round-trips, stays in its documented ranges and fits every mission.
 //! * [`ground_station`] — `upload`, `download`, `params check|apply`,
 //!   `status` and `record` through the binary against the simulator.
 //! * [`link`] — the live MAVLink link against the simulated vehicle:
@@ -22,6 +24,7 @@
 
 mod cloud_data;
 mod compare;
+mod firmware_config;
 mod ground_station;
 mod link;
 mod plan;

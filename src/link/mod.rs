@@ -24,6 +24,7 @@ pub mod heartbeat;
 pub mod mission_transfer;
 pub mod modes;
 pub mod param;
+pub mod param_file;
 pub mod signing;
 pub mod stats;
 pub mod timesync;
