@@ -67,7 +67,8 @@ pub fn run(args: &RecordArgs) -> anyhow::Result<()> {
     })?;
     writer.flush().with_context(|| format!("cannot write {}", part.display()))?;
     writer.get_ref().sync_all().with_context(|| format!("cannot write {}", part.display()))?;
-    std::fs::rename(&part, &args.out).with_context(|| format!("cannot rename {} to {}", part.display(), args.out.display()))?;
+    std::fs::rename(&part, &args.out)
+        .with_context(|| format!("cannot rename {} to {}", part.display(), args.out.display()))?;
     println!("recorded {frames} frames to {}", args.out.display());
     Ok(())
 }

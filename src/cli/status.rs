@@ -46,7 +46,9 @@ fn line(vehicle: &Vehicle, json: bool) -> String {
     }
     let position = t
         .position
-        .map(|p| format!("{:.7} {:.7} {:.1} m AMSL ({:.1} m rel)", p.lat_deg, p.lon_deg, p.alt_amsl_m, p.relative_alt_m))
+        .map(|p| {
+            format!("{:.7} {:.7} {:.1} m AMSL ({:.1} m rel)", p.lat_deg, p.lon_deg, p.alt_amsl_m, p.relative_alt_m)
+        })
         .unwrap_or_else(|| "no position".into());
     let battery = t
         .battery

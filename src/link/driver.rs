@@ -459,7 +459,8 @@ impl Task {
         }
         let from = Component::new(system_id, component_id);
         let step = self.sequences.observe(from, sequence);
-        let _ = self.tap.send(TappedFrame { time_unix_us: unix_time_us(), outgoing: false, bytes: Arc::new(raw.clone()) });
+        let _ =
+            self.tap.send(TappedFrame { time_unix_us: unix_time_us(), outgoing: false, bytes: Arc::new(raw.clone()) });
         self.with_stats(|s| {
             match step {
                 SequenceStep::InOrder => {}
@@ -473,11 +474,11 @@ impl Task {
         });
         if let Decoded::Message { message, .. } = frame {
             let events = self.monitor.on_message(from, &message, now);
-            if !events.is_empty() || matches!(message, MavMessage::HEARTBEAT(_)) {
+            if !events.is_empty() || matches!(*message, MavMessage::HEARTBEAT(_)) {
                 self.apply(&events);
             }
             // No subscribers is fine: nobody is listening yet.
-            let _ = self.incoming.send(Received { from, message, at: now });
+            let _ = self.incoming.send(Received { from, message: *message, at: now });
         }
     }
 

@@ -132,8 +132,9 @@ pub enum Decoded {
         system_id: u8,
         /// Sender's component id.
         component_id: u8,
-        /// The decoded message.
-        message: MavMessage,
+        /// The decoded message (boxed: messages are up to 300 bytes, and
+        /// frames move through queues by value).
+        message: Box<MavMessage>,
         /// The frame as received (for signature checks and recording).
         raw: Vec<u8>,
     },
@@ -230,7 +231,7 @@ impl FrameDecoder {
                             sequence: frame.sequence,
                             system_id: frame.system_id,
                             component_id: frame.component_id,
-                            message,
+                            message: Box::new(message),
                             raw: frame.bytes.to_vec(),
                         }),
                         None => self.errors.parse_failures += 1,

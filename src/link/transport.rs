@@ -155,11 +155,8 @@ pub async fn open(address: &Address) -> Result<(Reader, Writer, Option<SocketAdd
             Ok((Reader::Udp(socket.clone(), peer.clone(), true), Writer::Udp(socket, peer), local))
         }
         Address::UdpOut(target) => {
-            let bind: SocketAddr = if target.is_ipv4() {
-                SocketAddr::from(([0, 0, 0, 0], 0))
-            } else {
-                SocketAddr::from(([0u16; 8], 0))
-            };
+            let bind: SocketAddr =
+                if target.is_ipv4() { SocketAddr::from(([0, 0, 0, 0], 0)) } else { SocketAddr::from(([0u16; 8], 0)) };
             let socket = Arc::new(UdpSocket::bind(bind).await.map_err(open_err)?);
             let local = socket.local_addr().ok();
             let peer = Arc::new(Mutex::new(Some(*target)));

@@ -11,7 +11,9 @@ use tokio::sync::{Mutex, watch};
 
 use super::{Vehicle, VehicleError};
 use crate::link::Component;
-use crate::link::camera::{CameraDiscovery, CameraInfo, CameraRetry, CaptureTracker, CaptureTrackerConfig, ImageCapture};
+use crate::link::camera::{
+    CameraDiscovery, CameraInfo, CameraRetry, CaptureTracker, CaptureTrackerConfig, ImageCapture,
+};
 use crate::link::command::{CommandAck, CommandKind};
 
 /// MAV_COMP_ID_CAMERA: the first camera's component id.

@@ -30,11 +30,7 @@ impl Vehicle {
                 // command ArduPilot's mount library takes.
                 #[allow(deprecated)]
                 let command = MavCmd::MAV_CMD_DO_MOUNT_CONTROL;
-                self.command_long(
-                    command,
-                    [pitch, 0.0, yaw, 0.0, 0.0, 0.0, MOUNT_MODE_MAVLINK_TARGETING],
-                )
-                .await
+                self.command_long(command, [pitch, 0.0, yaw, 0.0, 0.0, 0.0, MOUNT_MODE_MAVLINK_TARGETING]).await
             }
             Firmware::Px4 | Firmware::Other => {
                 let flags = if earth_fixed_yaw { YAW_LOCK } else { 0.0 };

@@ -24,11 +24,17 @@ use num_traits::FromPrimitive;
 
 /// A mission item as MISSION_ITEM_INT carries it: latitude and longitude
 /// in degrees × 10⁷ (rounded: 1.1 cm at the equator), everything else float32.
-pub fn to_wire(item: &MissionItem, seq: u16, mission_type: MavMissionType) -> Result<MISSION_ITEM_INT_DATA, VehicleError> {
-    let command = MavCmd::from_u16(item.command)
-        .ok_or_else(|| VehicleError::Unsupported(format!("item {seq}: command {} is not in the MAVLink dialect", item.command)))?;
-    let frame = MavFrame::from_u8(item.frame)
-        .ok_or_else(|| VehicleError::Unsupported(format!("item {seq}: frame {} is not in the MAVLink dialect", item.frame)))?;
+pub fn to_wire(
+    item: &MissionItem,
+    seq: u16,
+    mission_type: MavMissionType,
+) -> Result<MISSION_ITEM_INT_DATA, VehicleError> {
+    let command = MavCmd::from_u16(item.command).ok_or_else(|| {
+        VehicleError::Unsupported(format!("item {seq}: command {} is not in the MAVLink dialect", item.command))
+    })?;
+    let frame = MavFrame::from_u8(item.frame).ok_or_else(|| {
+        VehicleError::Unsupported(format!("item {seq}: frame {} is not in the MAVLink dialect", item.frame))
+    })?;
     let p = |i: usize| item.params[i] as f32;
     let (x, y) = if item.has_position() {
         ((item.params[4] * 1e7).round() as i32, (item.params[5] * 1e7).round() as i32)
@@ -60,13 +66,17 @@ fn finite_or_zero(v: f64) -> f64 {
 }
 
 /// Converts a whole list, numbering it from 0.
-pub fn list_to_wire(items: &[MissionItem], mission_type: MavMissionType) -> Result<Vec<MISSION_ITEM_INT_DATA>, VehicleError> {
+pub fn list_to_wire(
+    items: &[MissionItem],
+    mission_type: MavMissionType,
+) -> Result<Vec<MISSION_ITEM_INT_DATA>, VehicleError> {
     items
         .iter()
         .enumerate()
         .map(|(i, item)| {
-            let seq = u16::try_from(i)
-                .map_err(|_| VehicleError::Unsupported(format!("{} items do not fit a MAVLink mission", items.len())))?;
+            let seq = u16::try_from(i).map_err(|_| {
+                VehicleError::Unsupported(format!("{} items do not fit a MAVLink mission", items.len()))
+            })?;
             to_wire(item, seq, mission_type)
         })
         .collect()
@@ -79,7 +89,11 @@ fn same_f32(a: f32, b: f32) -> bool {
 /// Differences between what was sent and what the vehicle holds, one line
 /// each (empty when equal). `skip_home` leaves item 0 out (ArduPilot
 /// replaces it with its own home).
-pub fn differences(sent: &[MISSION_ITEM_INT_DATA], read_back: &[MISSION_ITEM_INT_DATA], skip_home: bool) -> Vec<String> {
+pub fn differences(
+    sent: &[MISSION_ITEM_INT_DATA],
+    read_back: &[MISSION_ITEM_INT_DATA],
+    skip_home: bool,
+) -> Vec<String> {
     let mut out = Vec::new();
     if sent.len() != read_back.len() {
         out.push(format!("{} items sent, {} read back", sent.len(), read_back.len()));
@@ -96,7 +110,13 @@ pub fn differences(sent: &[MISSION_ITEM_INT_DATA], read_back: &[MISSION_ITEM_INT
         if a.frame != b.frame {
             fields.push(format!("frame {:?} ≠ {:?}", a.frame, b.frame));
         }
-        for (name, x, y) in [("param1", a.param1, b.param1), ("param2", a.param2, b.param2), ("param3", a.param3, b.param3), ("param4", a.param4, b.param4), ("z", a.z, b.z)] {
+        for (name, x, y) in [
+            ("param1", a.param1, b.param1),
+            ("param2", a.param2, b.param2),
+            ("param3", a.param3, b.param3),
+            ("param4", a.param4, b.param4),
+            ("z", a.z, b.z),
+        ] {
             if !same_f32(x, y) {
                 fields.push(format!("{name} {x} ≠ {y}"));
             }
@@ -138,7 +158,8 @@ impl Vehicle {
         let upload_s = started.elapsed().as_secs_f64();
         let started = std::time::Instant::now();
         let read_back = self.download(mission_type).await?;
-        let skip_home = self.firmware() == Firmware::ArduPilot && mission_type == MavMissionType::MAV_MISSION_TYPE_MISSION;
+        let skip_home =
+            self.firmware() == Firmware::ArduPilot && mission_type == MavMissionType::MAV_MISSION_TYPE_MISSION;
         let diffs = differences(&items, &read_back, skip_home);
         if !diffs.is_empty() {
             return Err(VehicleError::Verify(format!(
@@ -221,7 +242,8 @@ mod tests {
 
     #[test]
     fn positions_go_on_the_wire_as_degrees_times_ten_million() {
-        let wire = to_wire(&waypoint(47.397_742_1, 8.545_594_06, 30.0), 3, MavMissionType::MAV_MISSION_TYPE_MISSION).unwrap();
+        let wire =
+            to_wire(&waypoint(47.397_742_1, 8.545_594_06, 30.0), 3, MavMissionType::MAV_MISSION_TYPE_MISSION).unwrap();
         assert_eq!((wire.x, wire.y, wire.seq), (473_977_421, 85_455_941, 3));
         assert_eq!(wire.command, MavCmd::MAV_CMD_NAV_WAYPOINT);
         assert_eq!(wire.frame, MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT);

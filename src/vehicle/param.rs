@@ -26,8 +26,12 @@ impl Vehicle {
 
     /// Reads one parameter by name.
     pub async fn param(&self, name: &str) -> Result<Param, VehicleError> {
-        let engine =
-            ParamRead::new(self.target(), ParamId::Name(name.to_string()), self.param_encoding(), ParamRetry::default())?;
+        let engine = ParamRead::new(
+            self.target(),
+            ParamId::Name(name.to_string()),
+            self.param_encoding(),
+            ParamRetry::default(),
+        )?;
         Ok(self.link().run(engine).await?)
     }
 
