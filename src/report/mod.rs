@@ -13,10 +13,28 @@
 //!   the current model, green = only in the reference, grey → yellow =
 //!   matched points by deviation relative to the threshold.
 //!
-//! Figures (PNG views, histogram) and the HTML page are not written yet.
+//! * `view_front.png`, `view_side.png`, `view_top.png`, `view_iso.png` —
+//!   800×600 views of the same colouring with defect boxes and ids, drawn by
+//!   our rasterizer ([`raster`]);
+//! * `deviation_histogram.svg` — per-point deviations of both clouds, log
+//!   counts, thresholds marked ([`histogram`]);
+//! * `report.html` — one self-contained offline page: an interactive WebGL
+//!   view of the coloured clouds, the defect table, alignment, threshold,
+//!   metrics, the views and the histogram ([`html`]).
+//!
+//! Layout: [`colour`] (the colouring all outputs share), [`raster`],
+//! [`histogram`], [`html`]; this file assembles the files and writes
+//! `report.json` and the PLYs.
+
+pub mod colour;
+pub mod histogram;
+pub mod html;
+pub mod raster;
 
 use serde_json::{Value, json};
 
+use self::colour::Side;
+use self::raster::{BoxOverlay, Layer, RasterError, STANDARD_VIEWS, Scene, View};
 use crate::cloud::{self, PointCloud, ScalarField, ScalarType};
 use crate::compare::metrics::Metrics;
 use crate::compare::{CloudComparison, Comparison};
@@ -24,6 +42,29 @@ use crate::registration::Registration;
 
 /// Version of the `report.json` layout.
 pub const SCHEMA_VERSION: u32 = 1;
+
+/// Size of the PNG views, pixels.
+pub const VIEW_SIZE_PX: (u32, u32) = (800, 600);
+
+/// What can fail while rendering the report (nothing is written then).
+#[derive(Debug, thiserror::Error)]
+pub enum ReportError {
+    /// `report.json` could not be encoded.
+    #[error("encoding report.json")]
+    Json(#[from] serde_json::Error),
+    /// A PNG view could not be drawn or encoded.
+    #[error("drawing view_{view}.png")]
+    View {
+        /// The view's name.
+        view: &'static str,
+        /// Why.
+        #[source]
+        source: RasterError,
+    },
+    /// The histogram could not be drawn.
+    #[error(transparent)]
+    Histogram(#[from] histogram::HistogramError),
+}
 
 /// One input file.
 #[derive(Debug, Clone)]
@@ -67,18 +108,86 @@ pub struct ReportInputs<'a> {
     pub timings: Timings,
 }
 
-/// Renders every report file: `(file name, bytes)`.
-pub fn render(inputs: &ReportInputs<'_>) -> Result<Vec<(String, Vec<u8>)>, serde_json::Error> {
+/// Renders every report file: `(file name, bytes)`. The PLYs, the
+/// histogram and the views are built in parallel (one task per view).
+pub fn render(inputs: &ReportInputs<'_>) -> Result<Vec<(String, Vec<u8>)>, ReportError> {
     let report = report_json(inputs);
     let mut json = serde_json::to_vec_pretty(&report)?;
     json.push(b'\n');
-    let threshold_m = inputs.comparison.threshold.normal_m;
-    Ok(vec![
-        ("report.json".to_string(), json),
-        ("deviation_reference.ply".to_string(), deviation_ply(inputs.reference, &inputs.comparison.reference)),
-        ("deviation_current.ply".to_string(), deviation_ply(inputs.current_aligned, &inputs.comparison.current)),
-        ("deviation.ply".to_string(), coloured_ply(inputs, threshold_m)),
-    ])
+    let comparison = inputs.comparison;
+    let threshold_m = comparison.threshold.normal_m;
+    let reference_colours = colour::point_colours(&comparison.reference, Side::Reference, threshold_m);
+    let current_colours = colour::point_colours(&comparison.current, Side::Current, threshold_m);
+
+    let (views, (plys, histogram_svg)) = rayon::join(
+        || render_views(inputs, &reference_colours, &current_colours),
+        || {
+            let plys = vec![
+                ("deviation_reference.ply".to_string(), deviation_ply(inputs.reference, &comparison.reference)),
+                ("deviation_current.ply".to_string(), deviation_ply(inputs.current_aligned, &comparison.current)),
+                ("deviation.ply".to_string(), coloured_ply(inputs, &reference_colours, &current_colours)),
+            ];
+            let histogram = histogram::render_svg(&histogram::HistogramInput {
+                reference_deviation_m: &comparison.reference.deviation_m,
+                current_deviation_m: &comparison.current.deviation_m,
+                normal_threshold_m: comparison.threshold.normal_m,
+                gap_threshold_m: comparison.threshold.gap_m,
+            });
+            (plys, histogram)
+        },
+    );
+    let views = views?;
+    let histogram_svg = histogram_svg?;
+    let page = html::render(&html::Page {
+        inputs,
+        reference_colours: &reference_colours,
+        current_colours: &current_colours,
+        views: &views,
+        histogram_svg: &histogram_svg,
+    });
+
+    let mut files = vec![("report.json".to_string(), json)];
+    files.extend(plys);
+    files.extend(views.into_iter().map(|(view, png)| (format!("view_{}.png", view.name), png)));
+    files.push(("deviation_histogram.svg".to_string(), histogram_svg.into_bytes()));
+    files.push(("report.html".to_string(), page.into_bytes()));
+    Ok(files)
+}
+
+/// The standard views as PNG, in parallel.
+fn render_views(
+    inputs: &ReportInputs<'_>,
+    reference_colours: &[[u8; 3]],
+    current_colours: &[[u8; 3]],
+) -> Result<Vec<(View, Vec<u8>)>, ReportError> {
+    use rayon::prelude::*;
+    let layers = [
+        Layer { positions: &inputs.reference.positions, colours: reference_colours },
+        Layer { positions: &inputs.current_aligned.positions, colours: current_colours },
+    ];
+    let boxes: Vec<BoxOverlay> = inputs
+        .comparison
+        .defects
+        .iter()
+        .map(|d| BoxOverlay {
+            center: d.bounding_box.center,
+            axes: d.bounding_box.axes,
+            half_extents_m: d.bounding_box.half_extents_m,
+            id: d.id,
+            colour: colour::defect_colour(d.kind),
+        })
+        .collect();
+    let scene = Scene { layers: &layers, spacing_m: inputs.comparison.threshold.spacing_m, boxes: &boxes };
+    let (width, height) = VIEW_SIZE_PX;
+    STANDARD_VIEWS
+        .par_iter()
+        .map(|view| {
+            raster::render(&scene, view, width, height)
+                .and_then(|image| raster::encode_png(&image))
+                .map(|png| (*view, png))
+                .map_err(|source| ReportError::View { view: view.name, source })
+        })
+        .collect()
 }
 
 fn report_json(inputs: &ReportInputs<'_>) -> Value {
@@ -186,26 +295,14 @@ fn deviation_ply(cloud: &PointCloud, result: &CloudComparison) -> Vec<u8> {
     cloud::ply::to_bytes(&out, cloud::ply::PositionPrecision::Auto, cloud::ply::Encoding::BinaryLittleEndian)
 }
 
-/// Grey (no deviation) to yellow (deviation at the threshold).
-fn matched_colour(deviation_m: f64, threshold_m: f64) -> [u8; 3] {
-    let t = if threshold_m > 0.0 { (deviation_m.abs() / threshold_m).clamp(0.0, 1.0) } else { 0.0 };
-    let lerp = |a: f64, b: f64| (a + (b - a) * t).round() as u8;
-    [lerp(160.0, 250.0), lerp(160.0, 210.0), lerp(160.0, 40.0)]
-}
-
-fn coloured_ply(inputs: &ReportInputs<'_>, threshold_m: f64) -> Vec<u8> {
+fn coloured_ply(inputs: &ReportInputs<'_>, reference_colours: &[[u8; 3]], current_colours: &[[u8; 3]]) -> Vec<u8> {
     let mut positions = inputs.reference.positions.clone();
     positions.extend_from_slice(&inputs.current_aligned.positions);
-    let mut colors = Vec::with_capacity(positions.len());
-    let mut source = Vec::with_capacity(positions.len());
-    for (result, changed_colour, which) in
-        [(&inputs.comparison.reference, [40, 180, 60], 0.0), (&inputs.comparison.current, [220, 40, 40], 1.0)]
-    {
-        for (changed, deviation) in result.changed.iter().zip(&result.deviation_m) {
-            colors.push(if *changed { changed_colour } else { matched_colour(*deviation, threshold_m) });
-            source.push(which);
-        }
-    }
+    let mut colors = reference_colours.to_vec();
+    colors.extend_from_slice(current_colours);
+    let source: Vec<f64> = std::iter::repeat_n(0.0, reference_colours.len())
+        .chain(std::iter::repeat_n(1.0, current_colours.len()))
+        .collect();
     let mut out = PointCloud::new(positions);
     out.colors = Some(colors);
     out.scalars = vec![ScalarField::with_type("source", source, ScalarType::UChar)];
@@ -214,12 +311,64 @@ fn coloured_ply(inputs: &ReportInputs<'_>, threshold_m: f64) -> Vec<u8> {
 
 #[cfg(test)]
 mod tests {
+    use nalgebra::Similarity3;
+
     use super::*;
+    use crate::compare::synthetic::{SyntheticParams, generate};
 
     #[test]
-    fn matched_points_fade_from_grey_to_yellow_at_the_threshold() {
-        assert_eq!(matched_colour(0.0, 0.02), [160, 160, 160]);
-        assert_eq!(matched_colour(0.02, 0.02), [250, 210, 40]);
-        assert_eq!(matched_colour(-1.0, 0.02), [250, 210, 40]);
+    fn a_report_holds_the_json_the_plys_four_views_the_histogram_and_the_page() {
+        let pair = generate(&SyntheticParams { points_per_cloud: 6000, ..SyntheticParams::default() });
+        let comparison = crate::compare::compare(&pair.reference, &pair.current, &Default::default()).unwrap();
+        let registration = Registration {
+            reference_from_current: Similarity3::identity(),
+            scale: 1.0,
+            rmse_m: 0.005,
+            inlier_fraction: 0.99,
+            inlier_distance_m: 0.02,
+            iterations: 1,
+            converged: true,
+        };
+        let file = |path: &str, points| InputFile { path: path.to_string(), sha256: "00".repeat(32), points };
+        let files = render(&ReportInputs {
+            reference_file: file("in/<ref>&.ply", pair.reference.len()),
+            current_file: file("in/cur.ply", pair.current.len()),
+            reference: &pair.reference,
+            current_aligned: &pair.current,
+            registration: &registration,
+            comparison: &comparison,
+            metrics: None,
+            timings: Timings::default(),
+        })
+        .unwrap();
+        let names: Vec<&str> = files.iter().map(|(n, _)| n.as_str()).collect();
+        assert_eq!(
+            names,
+            [
+                "report.json",
+                "deviation_reference.ply",
+                "deviation_current.ply",
+                "deviation.ply",
+                "view_front.png",
+                "view_side.png",
+                "view_top.png",
+                "view_iso.png",
+                "deviation_histogram.svg",
+                "report.html"
+            ]
+        );
+        for (name, bytes) in &files {
+            if name.ends_with(".png") {
+                assert!(bytes.starts_with(b"\x89PNG\r\n\x1a\n"), "{name}");
+            }
+        }
+        let page = String::from_utf8(files[9].1.clone()).unwrap();
+        assert!(page.contains("in/&lt;ref&gt;&amp;.ply") && !page.contains("<ref>"));
+        assert_eq!(page.matches("data:image/png;base64,").count(), 4);
+        assert!(page.contains("<svg") && !page.contains("<?xml"));
+        // Offline: nothing is fetched (the SVG's xmlns is a name, not a fetch).
+        for fetch in ["src=\"http", "href=\"http", "<link", "<script src", "@import", "url(http"] {
+            assert!(!page.contains(fetch), "{fetch}");
+        }
     }
 }
