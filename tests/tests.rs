@@ -6,6 +6,8 @@
 //! * [`cloud_data`] — reading the real clouds in `../shared/data/` whole.
 //! * [`compare`] — `twinspect compare` end to end on a synthetic pair with
 //!   known changes and transform; bad inputs fail naming the file.
+//! * [`report_html`] — `report.html` in headless Chromium: the WebGL
+//!   viewer draws the clouds and the script fills the defect table.
 //! * [`replay`] — `.tlog` reading and the census on the real PX4 and
 //!   ArduSub recordings in `../shared/data/`; `twinspect replay` end to end.
 
@@ -16,3 +18,4 @@ mod cloud_data;
 mod compare;
 mod plan;
 mod replay;
+mod report_html;
