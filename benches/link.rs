@@ -46,10 +46,13 @@ fn items(n: usize) -> Vec<MISSION_ITEM_INT_DATA> {
         .collect()
 }
 
-async fn vehicle_with_loss(loss: f64) -> Result<(twinspect_sim::runner::SimHandle, Vehicle), Box<dyn std::error::Error>> {
+async fn vehicle_with_loss(
+    loss: f64,
+) -> Result<(twinspect_sim::runner::SimHandle, Vehicle), Box<dyn std::error::Error>> {
     let faults = LinkFaults { loss, ..LinkFaults::default() };
-    let sim = SimVehicle::spawn(SimConfig { faults_in: faults.clone(), faults_out: faults, ..SimConfig::default() }, None)
-        .await?;
+    let sim =
+        SimVehicle::spawn(SimConfig { faults_in: faults.clone(), faults_out: faults, ..SimConfig::default() }, None)
+            .await?;
     let link = Link::connect(LinkConfig::new(Address::UdpOut(sim.local_addr), Identity::ground_station())).await?;
     let vehicle = Vehicle::connect(Arc::new(link), Duration::from_secs(5), VehicleConfig::default()).await?;
     Ok((sim, vehicle))
@@ -106,7 +109,9 @@ async fn uploads() -> Result<(), Box<dyn std::error::Error>> {
 async fn throughput() -> Result<(), Box<dyn std::error::Error>> {
     let binary = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("target/release/twinspect-sim");
     if !binary.exists() {
-        return Err(format!("{} not found: run `cargo build --release -p twinspect-sim` first", binary.display()).into());
+        return Err(
+            format!("{} not found: run `cargo build --release -p twinspect-sim` first", binary.display()).into()
+        );
     }
     let mut child = std::process::Command::new(&binary)
         .args(["--link", "udpin:127.0.0.1:0"])

@@ -14,6 +14,8 @@
 //!   discovery, statistics, blackout and recovery, corruption, signing.
 //! * [`replay`] — `.tlog` reading and the census on the real PX4 and
 //!   ArduSub recordings in `../shared/data/`; `twinspect replay` end to end.
+//! * [`report_html`] — `report.html` in headless Chromium: the WebGL
+//!   viewer draws the clouds and the script fills the defect table.
 //! * [`store`] — the reference store end to end: `baseline set`, `inspect`,
 //!   `store history`; no baseline or a tampered reference writes nothing.
 //! * [`vehicle`] — vehicle capabilities against the simulator: actions,
@@ -29,5 +31,6 @@ mod ground_station;
 mod link;
 mod plan;
 mod replay;
+mod report_html;
 mod store;
 mod vehicle;
