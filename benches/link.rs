@@ -8,9 +8,9 @@
 //!    in either direction (probability 1 − (1 − p)²) costs the vehicle's
 //!    250 ms re-request wait: n · (RTT + (1/(1 − p)² − 1) · 0.25 s).
 //! 2. Throughput and CPU of the link at PX4's full telemetry rate: the
-//!    release `twinspect-sim` runs as a separate process (build it first:
-//!    `cargo build --release -p twinspect-sim`); this process runs only the
-//!    link and reads its own CPU time from /proc.
+//!    release `twinspect-sim` of the same target directory runs as a separate
+//!    process (build it first: `cargo build --release -p twinspect-sim`);
+//!    this process runs only the link and reads its own CPU time from /proc.
 //!
 //! Plain `harness = false`: figures are printed, not asserted.
 
@@ -107,7 +107,9 @@ async fn uploads() -> Result<(), Box<dyn std::error::Error>> {
 }
 
 async fn throughput() -> Result<(), Box<dyn std::error::Error>> {
-    let binary = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("target/release/twinspect-sim");
+    // The bench runs from <target>/release/deps; the simulator binary sits in <target>/release.
+    let exe = std::env::current_exe()?;
+    let binary = exe.parent().and_then(|deps| deps.parent()).ok_or("no target directory")?.join("twinspect-sim");
     if !binary.exists() {
         return Err(
             format!("{} not found: run `cargo build --release -p twinspect-sim` first", binary.display()).into()
