@@ -82,7 +82,7 @@ pub enum InspectionError {
     Compare(#[from] CompareError),
     /// The report could not be encoded.
     #[error(transparent)]
-    Report(#[from] serde_json::Error),
+    Report(#[from] report::ReportError),
 }
 
 /// Ground-truth label files: one 0/1 label per point, one per line, in input order.

@@ -124,7 +124,8 @@ async fn a_baseline_for_the_other_firmware_is_refused() {
 async fn status_prints_one_json_object_per_line() {
     let sim = SimVehicle::spawn(SimConfig::default(), None).await.unwrap();
     let output =
-        twinspect(args(&["status", "--connect", &address(&sim), "--json", "--count", "2", "--interval-s", "0.5"])).await;
+        twinspect(args(&["status", "--connect", &address(&sim), "--json", "--count", "2", "--interval-s", "0.5"]))
+            .await;
     assert!(output.status.success(), "{}", text(&output));
     let lines: Vec<serde_json::Value> =
         String::from_utf8_lossy(&output.stdout).lines().map(|l| serde_json::from_str(l).unwrap()).collect();

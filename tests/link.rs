@@ -64,12 +64,9 @@ async fn a_ten_second_blackout_is_detected_and_recovered() {
     let link = Link::connect(config).await.unwrap();
     link.wait_for_autopilot(Duration::from_secs(5)).await.unwrap();
     let mut state = link.state();
-    let lost = tokio::time::timeout(
-        Duration::from_secs(5),
-        state.wait_for(|s| s.autopilot.is_some_and(|a| !a.alive)),
-    )
-    .await
-    .is_ok_and(|r| r.is_ok());
+    let lost = tokio::time::timeout(Duration::from_secs(5), state.wait_for(|s| s.autopilot.is_some_and(|a| !a.alive)))
+        .await
+        .is_ok_and(|r| r.is_ok());
     assert!(lost, "the blackout was not noticed");
     let back = tokio::time::timeout(Duration::from_secs(6), state.wait_for(|s| s.recoveries >= 1))
         .await
@@ -104,8 +101,7 @@ async fn pair(vehicle_signing: Option<SigningPolicy>, ground_signing: Option<Sig
     let mut vehicle_config = LinkConfig::new("udpin:127.0.0.1:0".parse().unwrap(), Identity::companion(1));
     vehicle_config.signing = vehicle_signing;
     let vehicle = Link::connect(vehicle_config).await.unwrap();
-    let mut ground_config =
-        LinkConfig::new(Address::UdpOut(vehicle.local_addr().unwrap()), Identity::ground_station());
+    let mut ground_config = LinkConfig::new(Address::UdpOut(vehicle.local_addr().unwrap()), Identity::ground_station());
     ground_config.signing = ground_signing;
     let ground = Link::connect(ground_config).await.unwrap();
     (vehicle, ground)
@@ -204,4 +200,67 @@ fn seeded_corrupt_frames_never_panic_the_path_from_bytes_to_vehicle_state() {
     // itself) leave frames valid, so some decode.
     assert!(decoded > 0);
     assert!(decoder.errors().crc_failures > 1000, "{:?}", decoder.errors());
+}
+
+/// A PX4-like heartbeat frame from system 1, component 1.
+fn autopilot_heartbeat(sequence: u8) -> Vec<u8> {
+    use mavlink::dialects::ardupilotmega::{HEARTBEAT_DATA, MavModeFlag, MavState, MavType};
+    let message = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+        custom_mode: 0,
+        mavtype: MavType::MAV_TYPE_QUADROTOR,
+        autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
+        base_mode: MavModeFlag::empty(),
+        system_status: MavState::MAV_STATE_STANDBY,
+        mavlink_version: 3,
+    });
+    let mut bytes = Vec::new();
+    let header = mavlink::MavHeader { system_id: 1, component_id: 1, sequence };
+    mavlink::write_versioned_msg(&mut bytes, mavlink::MavlinkVersion::V2, header, &message).unwrap();
+    bytes
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_dropped_tcp_connection_is_reopened_and_the_autopilot_found_again() {
+    use tokio::io::AsyncWriteExt;
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let port = listener.local_addr().unwrap().port();
+    // The "autopilot": serves one connection for a while, drops it, then serves the next.
+    let server = tokio::spawn(async move {
+        for round in 0..2u8 {
+            let (mut stream, _) = listener.accept().await.unwrap();
+            for i in 0..15u8 {
+                if stream.write_all(&autopilot_heartbeat(round * 100 + i)).await.is_err() {
+                    break;
+                }
+                tokio::time::sleep(Duration::from_millis(100)).await;
+            }
+            drop(stream);
+        }
+    });
+    let mut config = LinkConfig::new(format!("tcpout:127.0.0.1:{port}").parse().unwrap(), Identity::ground_station());
+    config.reconnect_min = Duration::from_millis(50);
+    let link = Link::connect(config).await.unwrap();
+    link.wait_for_autopilot(Duration::from_secs(3)).await.unwrap();
+    let mut state = link.state();
+    let dropped =
+        tokio::time::timeout(Duration::from_secs(5), state.wait_for(|s| !s.connected)).await.is_ok_and(|r| r.is_ok());
+    assert!(dropped, "the drop was not noticed");
+    let back =
+        tokio::time::timeout(Duration::from_secs(5), state.wait_for(|s| s.connected)).await.is_ok_and(|r| r.is_ok());
+    assert!(back, "the connection was not reopened");
+    let before = link.stats().messages_in;
+    tokio::time::sleep(Duration::from_millis(600)).await;
+    let stats = link.stats();
+    assert!(stats.reconnects >= 1, "{stats:?}");
+    assert!(stats.messages_in > before, "no traffic after reconnecting: {stats:?}");
+    server.await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn connecting_to_a_tcp_server_that_is_not_listening_fails_naming_the_address() {
+    // Reserve a port and free it: nothing listens there.
+    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let address: twinspect::link::Address = format!("tcpout:127.0.0.1:{port}").parse().unwrap();
+    let err = Link::connect(LinkConfig::new(address, Identity::ground_station())).await.err().unwrap().to_string();
+    assert!(err.contains(&port.to_string()), "the first connect fails naming the address: {err}");
 }

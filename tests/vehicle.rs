@@ -5,9 +5,7 @@
 use std::sync::Arc;
 use std::time::Duration;
 
-use mavlink::dialects::ardupilotmega::{
-    MISSION_ITEM_INT_DATA, MavCmd, MavFrame, MavMissionType, MavParamType,
-};
+use mavlink::dialects::ardupilotmega::{MISSION_ITEM_INT_DATA, MavCmd, MavFrame, MavMissionType, MavParamType};
 use twinspect::link::camera::CaptureTrackerConfig;
 use twinspect::link::command::CommandConfig;
 use twinspect::link::heartbeat::Identity;
@@ -22,7 +20,8 @@ use twinspect_sim::faults::LinkFaults;
 use twinspect_sim::runner::{SimHandle, SimVehicle};
 
 async fn connect(sim: &SimHandle, config: VehicleConfig) -> Vehicle {
-    let link = Link::connect(LinkConfig::new(Address::UdpOut(sim.local_addr), Identity::ground_station())).await.unwrap();
+    let link =
+        Link::connect(LinkConfig::new(Address::UdpOut(sim.local_addr), Identity::ground_station())).await.unwrap();
     Vehicle::connect(Arc::new(link), Duration::from_secs(5), config).await.unwrap()
 }
 
@@ -84,9 +83,10 @@ async fn a_500_item_mission_uploads_and_verifies_through_20_percent_loss_duplica
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn commands_survive_30_percent_loss_each_way() {
     let faults = LinkFaults { loss: 0.3, ..LinkFaults::default() };
-    let sim = SimVehicle::spawn(SimConfig { faults_in: faults.clone(), faults_out: faults, ..SimConfig::default() }, None)
-        .await
-        .unwrap();
+    let sim =
+        SimVehicle::spawn(SimConfig { faults_in: faults.clone(), faults_out: faults, ..SimConfig::default() }, None)
+            .await
+            .unwrap();
     // At 30 % loss each way a round trip fails 51 % of the time; ten
     // retries leave a 0.06 % chance per command.
     let command = CommandConfig { retries: 10, timeout: Duration::from_millis(300), ..CommandConfig::default() };
@@ -114,7 +114,9 @@ async fn the_vehicle_arms_takes_off_points_its_gimbal_shoots_and_lands() {
     vehicle.wait_armed(true, Duration::from_secs(3)).await.unwrap();
     vehicle.takeoff(Some(8.0)).await.unwrap();
     vehicle
-        .wait_until("8 m above home", Duration::from_secs(20), |t, _| t.position.is_some_and(|p| p.relative_alt_m > 7.5))
+        .wait_until("8 m above home", Duration::from_secs(20), |t, _| {
+            t.position.is_some_and(|p| p.relative_alt_m > 7.5)
+        })
         .await
         .unwrap();
     vehicle.point_gimbal(-30.0, 0.0, false).await.unwrap();
@@ -188,7 +190,8 @@ async fn the_vehicle_clock_maps_boot_time_onto_ours_within_its_stated_uncertaint
         }
     };
     let mapped = clock.vehicle_boot_ms_to_local(boot_ms).unwrap();
-    let error_ms = if mapped > arrived { (mapped - arrived).as_secs_f64() } else { (arrived - mapped).as_secs_f64() } * 1e3;
+    let error_ms =
+        if mapped > arrived { (mapped - arrived).as_secs_f64() } else { (arrived - mapped).as_secs_f64() } * 1e3;
     // Boot time has 1 ms resolution and the sample is stamped before it is sent.
     assert!(error_ms < 15.0, "mapped {error_ms:.2} ms from its arrival");
     // SYSTEM_TIME comes at 1 Hz and gives the vehicle's UTC.
