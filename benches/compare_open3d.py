@@ -46,11 +46,16 @@ def split_similarity(m):
     return a / scale, np.asarray(m, dtype=float)[:3, 3], scale
 
 
-def transform_errors(found, truth):
-    """Rotation (°), translation (m), relative scale errors of two 4×4 similarities."""
-    rf, tf, sf = split_similarity(found)
-    rt, tt, st = split_similarity(truth)
-    return rotation_error_deg(rf, rt), float(np.linalg.norm(tf - tt)), abs(sf / st - 1.0)
+def transform_errors(found, truth, at):
+    """Rotation (°), translation (m) and relative scale errors of two 4×4 similarities
+    (reference_from_current); the translation error is where `at` (a point of the current frame,
+    the structure's centre) lands, so it does not grow with the distance to the frame's origin
+    (UTM coordinates)."""
+    rf, _, sf = split_similarity(found)
+    rt, _, st = split_similarity(truth)
+    x = np.append(np.asarray(at, dtype=float), 1.0)
+    moved = (np.asarray(found) @ x)[:3] - (np.asarray(truth) @ x)[:3]
+    return rotation_error_deg(rf, rt), float(np.linalg.norm(moved)), abs(sf / st - 1.0)
 
 
 def read_labels(path):
@@ -119,7 +124,8 @@ def open3d_pipeline(case_dir, out_json):
 
     c_ref, a_ref, w_ref = pca(ref_pts[:: max(1, len(ref_pts) // 200000)])
     c_cur, a_cur, w_cur = pca(cur_pts[:: max(1, len(cur_pts) // 200000)])
-    scale0 = float(np.sqrt(w_ref.sum() / w_cur.sum()))
+    with_scaling = truth.get("scale", 1.0) != 1.0
+    scale0 = float(np.sqrt(w_ref.sum() / w_cur.sum())) if with_scaling else 1.0
     ref_down = reference.voxel_down_sample(voxel)
     cur_down = current.voxel_down_sample(voxel / scale0)
     best = None
@@ -151,7 +157,7 @@ def open3d_pipeline(case_dir, out_json):
         src = current.voxel_down_sample(level_voxel / transform_scale(transform))
         dst = reference.voxel_down_sample(level_voxel)
         result = reg.registration_icp(src, dst, distance, transform,
-                                      reg.TransformationEstimationPointToPoint(with_scaling=True),
+                                      reg.TransformationEstimationPointToPoint(with_scaling=with_scaling),
                                       reg.ICPConvergenceCriteria(max_iteration=iterations))
         transform = result.transformation
     times["icp_point_to_point"] = time.perf_counter() - t0
@@ -248,13 +254,15 @@ def table(binary, data_dir, cases):
         with open(os.path.join(case_dir, "truth.json")) as f:
             truth = json.load(f)
         truth_rfc = np.linalg.inv(np.asarray(truth["current_from_reference"]))
+        import open3d as o3d
+        centre = np.asarray(o3d.io.read_point_cloud(os.path.join(case_dir, "current.ply")).points).mean(0)
         extra = ("--no-scale",) if truth["scale"] == 1.0 else ()
         report, rss, wall, cpu = ours(binary, case_dir, os.path.join(case_dir, "ours"), extra)
         t = report["timings_s"]
         ours_times = {"read": t["read"], "register": t["register"], "compare": t["compare"]}
         ours_total = t["register"] + t["compare"]
         m = report.get("metrics") or {"points": {"precision": float("nan"), "recall": float("nan")}}
-        ours_errors = transform_errors(report["alignment"]["reference_from_current"], truth_rfc)
+        ours_errors = transform_errors(report["alignment"]["reference_from_current"], truth_rfc, centre)
 
         o3d_json = os.path.join(case_dir, "open3d.json")
         code, o3d_rss, o3d_wall, out, err, o3d_cpu = measured(
@@ -264,7 +272,7 @@ def table(binary, data_dir, cases):
         with open(o3d_json) as f:
             o3d = json.load(f)
         o3d_total = o3d["times_s"]["register"] + o3d["times_s"]["compare"]
-        o3d_errors = transform_errors(o3d["reference_from_current"], truth_rfc)
+        o3d_errors = transform_errors(o3d["reference_from_current"], truth_rfc, centre)
 
         print(f"\n{case}: seconds; total = register + compare (reading excluded); CPU = the whole child "
               f"process, all threads, start-up and I/O included; peak = its max RSS; "
