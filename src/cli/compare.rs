@@ -18,7 +18,7 @@ pub struct CompareArgs {
     reference: PathBuf,
     /// Current model (PLY, PCD, LAS or LAZ), in any frame and scale.
     current: PathBuf,
-    /// Output folder for report.json and the deviation PLYs (created if missing).
+    /// Output folder for the report: report.json, the deviation PLYs, PNG views, histogram and report.html (created if missing).
     #[arg(long, short)]
     out: PathBuf,
     #[command(flatten)]
