@@ -300,9 +300,11 @@ mod tests {
         bytes
     }
 
-    /// A frame of id 410 (PX4's EVENT), outside our dialect.
+    /// A frame of id 60000, outside our dialect (as PX4's development
+    /// messages are outside it).
     fn unknown_frame() -> Vec<u8> {
-        let mut bytes = vec![V2_MAGIC, 4, 0, 0, 7, 1, 1, 0x9A, 0x01, 0x00, 1, 2, 3, 4];
+        assert!(!known_id(60_000));
+        let mut bytes = vec![V2_MAGIC, 4, 0, 0, 7, 1, 1, 0x60, 0xEA, 0x00, 1, 2, 3, 4];
         bytes.extend_from_slice(&[0xAA, 0xBB]);
         bytes
     }
@@ -355,7 +357,7 @@ mod tests {
         bytes.extend(frame(MavlinkVersion::V2, 1));
         let mut decoder = FrameDecoder::new();
         let frames = decoder.push_stream(&bytes);
-        assert!(matches!(frames[0], Decoded::Unknown { msg_id: 410, .. }));
+        assert!(matches!(frames[0], Decoded::Unknown { msg_id: 60_000, .. }));
         assert!(matches!(frames[1], Decoded::Message { sequence: 1, .. }));
     }
 
@@ -363,7 +365,7 @@ mod tests {
     fn an_unknown_id_filling_a_datagram_is_accepted() {
         let mut decoder = FrameDecoder::new();
         let frames = decoder.push_datagram(&unknown_frame());
-        assert!(matches!(frames[..], [Decoded::Unknown { msg_id: 410, .. }]));
+        assert!(matches!(frames[..], [Decoded::Unknown { msg_id: 60_000, .. }]));
     }
 
     #[test]
