@@ -241,18 +241,19 @@ async fn a_dropped_tcp_connection_is_reopened_and_the_autopilot_found_again() {
     config.reconnect_min = Duration::from_millis(50);
     let link = Link::connect(config).await.unwrap();
     link.wait_for_autopilot(Duration::from_secs(3)).await.unwrap();
-    let mut state = link.state();
-    let dropped =
-        tokio::time::timeout(Duration::from_secs(5), state.wait_for(|s| !s.connected)).await.is_ok_and(|r| r.is_ok());
-    assert!(dropped, "the drop was not noticed");
-    let back =
-        tokio::time::timeout(Duration::from_secs(5), state.wait_for(|s| s.connected)).await.is_ok_and(|r| r.is_ok());
-    assert!(back, "the connection was not reopened");
+    // The drop and the reconnection can both happen between two looks at
+    // the state, so watch the counter instead.
+    let mut waited_ms = 0;
+    while link.stats().reconnects == 0 && waited_ms < 5000 {
+        tokio::time::sleep(Duration::from_millis(20)).await;
+        waited_ms += 20;
+    }
+    assert!(link.stats().reconnects >= 1, "the connection was not reopened: {:?}", link.stats());
     let before = link.stats().messages_in;
     tokio::time::sleep(Duration::from_millis(600)).await;
     let stats = link.stats();
-    assert!(stats.reconnects >= 1, "{stats:?}");
     assert!(stats.messages_in > before, "no traffic after reconnecting: {stats:?}");
+    assert!(link.state().borrow().connected);
     server.await.unwrap();
 }
 
