@@ -56,6 +56,20 @@ pub struct Attitude {
     pub time_boot_ms: u32,
 }
 
+impl Attitude {
+    /// The attitude of `ned_from_body` with its Euler angles (ZYX: yaw, pitch, roll).
+    pub fn from_quaternion(q: nalgebra::UnitQuaternion<f64>, time_boot_ms: u32) -> Self {
+        let (roll, pitch, yaw) = q.euler_angles();
+        Attitude {
+            roll_deg: roll.to_degrees(),
+            pitch_deg: pitch.to_degrees(),
+            yaw_deg: yaw_0_360(yaw.to_degrees()),
+            quaternion_wxyz: [q.w, q.i, q.j, q.k],
+            time_boot_ms,
+        }
+    }
+}
+
 /// Battery (SYS_STATUS and BATTERY_STATUS).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Battery {
@@ -197,26 +211,13 @@ impl TelemetryState {
                     f64::from(m.q3),
                     f64::from(m.q4),
                 ));
-                let (roll, pitch, yaw) = q.euler_angles();
-                self.attitude = Some(Attitude {
-                    roll_deg: roll.to_degrees(),
-                    pitch_deg: pitch.to_degrees(),
-                    yaw_deg: yaw_0_360(yaw.to_degrees()),
-                    quaternion_wxyz: [q.w, q.i, q.j, q.k],
-                    time_boot_ms: m.time_boot_ms,
-                });
+                self.attitude = Some(Attitude::from_quaternion(q, m.time_boot_ms));
                 Some(Update::Attitude)
             }
             MavMessage::ATTITUDE(m) => {
                 let (roll, pitch, yaw) = (f64::from(m.roll), f64::from(m.pitch), f64::from(m.yaw));
                 let q = nalgebra::UnitQuaternion::from_euler_angles(roll, pitch, yaw);
-                self.attitude = Some(Attitude {
-                    roll_deg: roll.to_degrees(),
-                    pitch_deg: pitch.to_degrees(),
-                    yaw_deg: yaw_0_360(yaw.to_degrees()),
-                    quaternion_wxyz: [q.w, q.i, q.j, q.k],
-                    time_boot_ms: m.time_boot_ms,
-                });
+                self.attitude = Some(Attitude::from_quaternion(q, m.time_boot_ms));
                 Some(Update::Attitude)
             }
             MavMessage::SYS_STATUS(m) => {
