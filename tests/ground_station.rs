@@ -116,7 +116,7 @@ async fn a_baseline_for_the_other_firmware_is_refused() {
     let baseline = repo("firmware-config/ardupilot/inspection-quad.parm").display().to_string();
     let output = twinspect(args(&["params", "apply", &baseline, "--connect", &address(&sim)])).await;
     assert!(!output.status.success());
-    assert!(text(&output).contains("ArduPilot baseline"), "{}", text(&output));
+    assert!(text(&output).contains("is for ArduPilot"), "{}", text(&output));
     sim.shutdown().await;
 }
 
