@@ -376,6 +376,36 @@ fn pending<T>(wait: Option<Wait>) -> Poll<T, TransferError> {
     Poll::Pending { wake_at: wait.map(|w| w.deadline) }
 }
 
+/// What a send-and-wait-for-one-answer exchange does at `now`.
+enum Resend {
+    /// Send (the first time, or again after a timeout).
+    Send,
+    /// Every attempt timed out.
+    GiveUp {
+        /// Attempts made.
+        attempts: u8,
+    },
+    /// Keep waiting.
+    Wait,
+}
+
+/// The retry rule of [`MissionClear`] and [`MissionSetCurrent`]: send at the
+/// first poll, re-send after each `timeout`, give up after `retries` re-sends.
+fn resend_step(wait: &mut Option<Wait>, now: Instant, config: &TransferConfig) -> Resend {
+    match *wait {
+        None => {
+            *wait = Some(Wait::first(now, config.timeout));
+            Resend::Send
+        }
+        Some(w) if now >= w.deadline && w.attempts > config.retries => Resend::GiveUp { attempts: w.attempts },
+        Some(w) if now >= w.deadline => {
+            *wait = Some(w.again(now, config.timeout));
+            Resend::Send
+        }
+        Some(_) => Resend::Wait,
+    }
+}
+
 fn is_one_list(mission_type: MavMissionType) -> bool {
     mission_type != MavMissionType::MAV_MISSION_TYPE_ALL
 }
@@ -856,21 +886,14 @@ impl Engine for MissionClear {
         if let Some(poll) = self.outcome.report() {
             return poll;
         }
-        match self.wait {
-            None => {
-                self.send(out);
-                self.wait = Some(Wait::first(now, self.config.timeout));
-            }
-            Some(wait) if now >= wait.deadline && wait.attempts > self.config.retries => {
-                let (mission_type, target, attempts) = (self.mission_type, self.target, wait.attempts);
+        match resend_step(&mut self.wait, now, &self.config) {
+            Resend::Send => self.send(out),
+            Resend::GiveUp { attempts } => {
+                let (mission_type, target) = (self.mission_type, self.target);
                 let (operation, awaited) = (Operation::Clear, Awaited::ClearAck);
                 self.outcome.decide(Err(TransferError::Timeout { operation, mission_type, target, awaited, attempts }));
             }
-            Some(wait) if now >= wait.deadline => {
-                self.send(out);
-                self.wait = Some(wait.again(now, self.config.timeout));
-            }
-            Some(_) => {}
+            Resend::Wait => {}
         }
         self.outcome.report().unwrap_or_else(|| pending(self.wait))
     }
@@ -923,26 +946,18 @@ impl Engine for MissionSetCurrent {
         if let Some(poll) = self.outcome.report() {
             return poll;
         }
-        match self.wait {
-            None => {
-                self.send(out);
-                self.wait = Some(Wait::first(now, self.config.timeout));
-            }
-            Some(wait) if now >= wait.deadline && wait.attempts > self.config.retries => {
-                let (target, attempts, seq) = (self.target, wait.attempts, self.seq);
+        match resend_step(&mut self.wait, now, &self.config) {
+            Resend::Send => self.send(out),
+            Resend::GiveUp { attempts } => {
                 self.outcome.decide(Err(TransferError::Timeout {
                     operation: Operation::SetCurrent,
                     mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
-                    target,
-                    awaited: Awaited::Current { seq },
+                    target: self.target,
+                    awaited: Awaited::Current { seq: self.seq },
                     attempts,
                 }));
             }
-            Some(wait) if now >= wait.deadline => {
-                self.send(out);
-                self.wait = Some(wait.again(now, self.config.timeout));
-            }
-            Some(_) => {}
+            Resend::Wait => {}
         }
         self.outcome.report().unwrap_or_else(|| pending(self.wait))
     }
