@@ -31,6 +31,13 @@
 //!     recordings and their census.
 //!   * [`vehicle`] — one autopilot's capabilities in MAVSDK's shape:
 //!     action, mission, telemetry, parameters, camera, gimbal.
+//!   * [`capture`] — the camera pose at exposure (pose synchronisation)
+//!     and the capture dataset (images with EXIF, `transforms.json`,
+//!     `poses.csv`, manifest, journal).
+//!   * [`flight`] — the onboard agent: the mission state machine (pure) and
+//!     its supervisor.
+//!   * [`mqtt`] — state, telemetry, events and results to the ground;
+//!     authenticated commands from it.
 //!   * [`fs_atomic`] — crash-safe file writes (temporary file + rename).
 //!   * [`report`] — the inspection report of a comparison (JSON and PLYs).
 //!   * [`inspection`] — the comparison pipeline of two files (read, align,
@@ -41,14 +48,17 @@
 //!   * [`cli`] — argument parsing and start-up only.
 
 pub mod camera;
+pub mod capture;
 pub mod cli;
 pub mod cloud;
 pub mod compare;
+pub mod flight;
 pub mod fs_atomic;
 pub mod geo;
 pub mod inspection;
 pub mod link;
 pub mod mission;
+pub mod mqtt;
 pub mod registration;
 pub mod report;
 pub mod store;

@@ -1,0 +1,2 @@
+//! The onboard agent's flight logic: the mission state machine (pure) and
+//! the supervisor that drives it against a vehicle.

@@ -1,0 +1,2 @@
+//! The agent's MQTT link to the ground: state, telemetry, events and
+//! results out; authenticated operator commands in.
