@@ -1,2 +1,4 @@
 //! The onboard agent's flight logic: the mission state machine (pure) and
 //! the supervisor that drives it against a vehicle.
+
+pub mod state;
