@@ -8,6 +8,9 @@
 //!   known changes and transform; bad inputs fail naming the file.
 //! * [`firmware_config`] — every baseline in `firmware-config/` parses,
 //!   round-trips, stays in its documented ranges and fits every mission.
+//! * [`flight`] — the onboard agent against the simulator: a mission flown
+//!   end to end, every capture stored and tagged, tags against the truth;
+//!   the same through packet loss.
 //! * [`ground_station`] — `upload`, `download`, `params check|apply`,
 //!   `status` and `record` through the binary against the simulator.
 //! * [`link`] — the live MAVLink link against the simulated vehicle:
@@ -27,6 +30,7 @@
 mod cloud_data;
 mod compare;
 mod firmware_config;
+mod flight;
 mod ground_station;
 mod link;
 mod plan;

@@ -5,6 +5,7 @@
 mod baseline;
 mod compare;
 mod connect;
+mod fly;
 mod inspect;
 mod params;
 mod plan;
@@ -35,6 +36,8 @@ pub struct Cli {
 enum Command {
     /// Plan an orbit inspection from a mission spec and write ground-station exports, coverage and a figure.
     Plan(plan::PlanArgs),
+    /// The onboard agent: check the vehicle, fly the next sortie of a spec, tag and store every frame, report over MQTT.
+    Fly(fly::FlyArgs),
     /// Align a current point cloud to the reference (ICP with scale), compare them and report the defects.
     Compare(compare::CompareArgs),
     /// Read a MAVLink recording (.tlog) and print its census: messages, rates, vehicle, mission as flown.
@@ -72,6 +75,11 @@ impl Cli {
         match self.command {
             Command::Plan(args) => plan::run(&args),
             Command::Compare(args) => compare::run(&args),
+            Command::Fly(args) => match fly::run(&args)? {
+                0 => Ok(()),
+                // Coverage incomplete: a distinct status for scripts.
+                code => std::process::exit(code),
+            },
             Command::Replay(args) => replay::run(&args),
             Command::Upload(args) => upload::run_upload(&args),
             Command::Download(args) => upload::run_download(&args),

@@ -4,3 +4,4 @@
 pub mod preflight;
 pub mod sortie;
 pub mod state;
+pub mod supervisor;

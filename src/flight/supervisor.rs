@@ -1,0 +1,841 @@
+//! The flight supervisor: drives [`FlightState`] against a live vehicle.
+//!
+//! One loop owns the state machine, the dataset and the pose buffer. It
+//! turns the world into events — telemetry at the autopilot's full rate
+//! into the pose buffer, camera reports into stored frames, heartbeat and
+//! telemetry into mode, progress, battery, safety, link and landing events,
+//! operator commands from MQTT — and hands the machine's actions to a job
+//! runner: one vehicle command sequence at a time (upload, arm, a re-shoot
+//! flown back to its pose…), except that a return-to-launch cancels
+//! whatever runs and goes first. Job results come back as events.
+//!
+//! MQTT never slows the loop: publishing is a channel send or a disk
+//! append (see [`crate::mqtt`]).
+
+use std::collections::{BTreeSet, VecDeque};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use mavlink::dialects::ardupilotmega::{MavMessage, MavMissionType};
+use nalgebra::{UnitQuaternion, Vector2, Vector3};
+use serde::Serialize;
+use serde_json::json;
+use tokio::sync::mpsc;
+
+use super::preflight;
+use super::sortie::{SortieMission, follow, next_sortie};
+use super::state::{Action, Event, FlightState, Operator, Phase};
+use crate::capture::dataset::{
+    AddOutcome, CameraInfo, Dataset, DatasetHeader, FrameRecord, Intrinsics, PoseSource, VehicleIdentity,
+};
+use crate::capture::matching::{MatchTolerance, match_capture, tolerance_for};
+use crate::capture::pose_sync::{self, GimbalAngles, Mount, PoseBuffer};
+use crate::geo::{Geodetic, LocalFrame};
+use crate::link::camera::{CaptureTrackerConfig, CapturedImage};
+use crate::link::modes::FlightMode;
+use crate::link::param_file::ParamFile;
+use crate::mission::energy;
+use crate::mission::path::SafetyEnvelope;
+use crate::mission::planner::MissionPlan;
+use crate::mqtt::{Command, Mqtt, OperatorCommand};
+use crate::vehicle::camera::Camera;
+use crate::vehicle::{Vehicle, mission::list_to_wire};
+
+/// How often derived events are checked and telemetry published.
+const TICK: Duration = Duration::from_millis(100);
+/// Largest telemetry gap the pose is interpolated across, milliseconds.
+const MAX_POSE_GAP_MS: f64 = 250.0;
+/// Safety margins before telemetry counts as a violation (GNSS noise and
+/// tracking error must not trip them).
+const FENCE_MARGIN_M: f64 = 1.0;
+const STANDOFF_MARGIN_M: f64 = 0.5;
+const ALTITUDE_MARGIN_M: f64 = 2.0;
+/// Battery above the computed return level that triggers the return, percent.
+const BATTERY_MARGIN_PCT: f64 = 3.0;
+/// File the supervisor keeps beside the dataset: which sortie is on the
+/// vehicle, so a restarted agent can follow it in the air.
+const FLIGHT_FILE: &str = "flight.json";
+
+/// Everything a flight needs besides the vehicle.
+#[derive(Debug, Clone)]
+pub struct FlyConfig {
+    /// The plan.
+    pub plan: MissionPlan,
+    /// SHA-256 of the spec file.
+    pub spec_sha256: String,
+    /// SHA-256 of the plan (its JSON).
+    pub plan_sha256: String,
+    /// The capture dataset folder.
+    pub out_dir: PathBuf,
+    /// Continue the dataset in `out_dir` (same flight, or the next sortie).
+    pub resume: bool,
+    /// Parameter baseline to check against.
+    pub baseline: Option<ParamFile>,
+    /// Apply the baseline before checking.
+    pub apply_baseline: bool,
+    /// Fly despite safety-relevant parameter differences or an unknown battery.
+    pub force: bool,
+    /// The camera's MAVLink component id.
+    pub camera_component: u8,
+    /// The camera's mounting.
+    pub mount: Mount,
+    /// How long to wait for GNSS and home.
+    pub preflight_wait: Duration,
+    /// How long a re-shoot may take to reach its pose.
+    pub reshoot_timeout: Duration,
+}
+
+/// What a flight did.
+#[derive(Debug, Clone, Serialize)]
+pub struct FlightSummary {
+    /// The final phase.
+    pub phase: Phase,
+    /// The sortie flown (None when nothing was left to fly).
+    pub sortie: Option<usize>,
+    /// Captures the sortie planned.
+    pub sortie_captures: usize,
+    /// Captures stored in the dataset, over all sorties.
+    pub stored: usize,
+    /// Captures in the whole plan.
+    pub planned: usize,
+    /// Captures re-shot in this flight.
+    pub reshot: Vec<usize>,
+    /// Captures given up in this flight.
+    pub given_up: Vec<usize>,
+    /// The first capture the next sortie starts at, if coverage is incomplete.
+    pub resume_capture: Option<usize>,
+    /// Images reported that matched no planned capture.
+    pub unmatched_images: usize,
+    /// Frames tagged from the camera message because telemetry had no pose.
+    pub fallback_poses: usize,
+}
+
+/// Why a flight could not run at all.
+#[derive(Debug, thiserror::Error)]
+pub enum FlyError {
+    /// The dataset could not be created, resumed or written.
+    #[error(transparent)]
+    Dataset(#[from] crate::capture::dataset::DatasetError),
+    /// Something else, with its reason.
+    #[error("{0}")]
+    Other(String),
+}
+
+#[derive(Debug, Clone, Serialize, serde::Deserialize)]
+struct FlightFile {
+    sortie: usize,
+    first_capture: usize,
+    capture_count: usize,
+    items: usize,
+}
+
+fn now_utc_us() -> u64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_micros() as u64).unwrap_or(0)
+}
+
+/// Flies one sortie of the plan with `vehicle`, writing the dataset; with
+/// `mqtt`, reports to the ground and takes its commands.
+pub async fn fly(
+    vehicle: Arc<Vehicle>,
+    config: FlyConfig,
+    mqtt: Option<(Mqtt, mpsc::Receiver<Command>)>,
+) -> Result<FlightSummary, FlyError> {
+    let plan = &config.plan;
+    let spec = &plan.spec;
+    let frame = LocalFrame::new(spec.origin);
+    let mut dataset = open_dataset(&vehicle, &config)?;
+    let stored: BTreeSet<usize> = dataset.frames().iter().map(|f| f.capture_index).collect();
+    let (mqtt, mut commands) = match mqtt {
+        Some((m, c)) => (Some(m), Some(c)),
+        None => (None, None),
+    };
+    let _ = vehicle.wait_until("home", config.preflight_wait, |t, _| t.home.is_some()).await;
+    let home = vehicle
+        .telemetry()
+        .snapshot()
+        .home
+        .map(|h| Geodetic { lat_deg: h.lat_deg, lon_deg: h.lon_deg, alt_amsl_m: h.alt_amsl_m })
+        .unwrap_or_else(|| frame.geodetic_from_enu(&Vector3::from(plan.home_enu_m)));
+
+    // A restarted agent finds its vehicle flying the sortie it uploaded.
+    let joined = if config.resume { join_in_flight(&vehicle, &config, home) } else { None };
+    let mission = match joined.clone() {
+        Some(m) => m,
+        None => match next_sortie(plan, &stored, home).map_err(FlyError::Other)? {
+            Some(m) => m,
+            None => {
+                let summary = FlightSummary {
+                    phase: Phase::Finished { complete: true, early: None },
+                    sortie: None,
+                    sortie_captures: 0,
+                    stored: stored.len(),
+                    planned: plan.captures.len(),
+                    reshot: Vec::new(),
+                    given_up: Vec::new(),
+                    resume_capture: None,
+                    unmatched_images: 0,
+                    fallback_poses: 0,
+                };
+                dataset.close(now_utc_us())?;
+                publish_result(&mqtt, &summary, &dataset);
+                return Ok(summary);
+            }
+        },
+    };
+    let mission = Arc::new(mission);
+    let started = Instant::now();
+    let (mut state, mut pending) = match joined {
+        Some(_) => {
+            let seq = vehicle.telemetry().snapshot().mission.map(|m| m.current_seq).unwrap_or(0);
+            tracing::info!(seq, "joined sortie {} in flight", mission.sortie.index);
+            (FlightState::joined_in_flight(mission.plan.clone(), stored, seq, 0.0), Vec::new())
+        }
+        None => FlightState::new(mission.plan.clone(), stored),
+    };
+    let camera = Arc::new(vehicle.camera(config.camera_component, CaptureTrackerConfig::default()));
+    let tolerance = tolerance_for(&plan.captures);
+    let envelope = SafetyEnvelope::new(spec, &plan.solid, &frame);
+    let mut buffer = PoseBuffer::new(frame.clone(), config.mount, MAX_POSE_GAP_MS);
+    let mut telemetry_rx = vehicle.link().subscribe();
+    let (job_tx, mut job_rx) = mpsc::unbounded_channel::<Vec<Event>>();
+    let mut jobs = Jobs { queue: VecDeque::new(), running: None };
+    let context = JobContext {
+        vehicle: vehicle.clone(),
+        mission: mission.clone(),
+        camera: camera.clone(),
+        frame: frame.clone(),
+        config: config.clone(),
+    };
+    let mut watcher = Watcher::new(&vehicle);
+    let mut images = ImageLog::default();
+    let mut ticker = tokio::time::interval(TICK);
+    let mut last_phase = String::new();
+
+    loop {
+        // Actions first: the machine's answer to the last event.
+        for action in std::mem::take(&mut pending) {
+            match action {
+                Action::Report { kind, message } => {
+                    tracing::info!(%kind, "{message}");
+                    if let Some(m) = &mqtt {
+                        let _ = m.publish_event(json!({"kind": kind, "message": message, "time_utc_us": now_utc_us()}));
+                    }
+                }
+                Action::Acknowledge { accepted, reason } => {
+                    if let Some((m, nonce)) = mqtt.as_ref().zip(images.last_nonce.take()) {
+                        m.ack_command(&nonce, accepted, &reason);
+                    }
+                }
+                Action::Finish => {}
+                Action::Upload => {
+                    dataset.start_sortie(mission.sortie.index, now_utc_us())?;
+                    jobs.push(Action::Upload, &context, &job_tx);
+                }
+                other => jobs.push(other, &context, &job_tx),
+            }
+        }
+        let phase_name = state.phase.name().to_string();
+        if phase_name != last_phase {
+            tracing::info!(phase = %phase_name, "phase");
+            if let Some(m) = &mqtt {
+                m.publish_state(json!({"phase": phase_name, "sortie": mission.sortie.index,
+                    "stored": state.stored.len(), "planned": plan.captures.len()}));
+            }
+            last_phase = phase_name;
+        }
+        if state.phase.is_final() {
+            break;
+        }
+        let now_s = started.elapsed().as_secs_f64();
+        tokio::select! {
+            Some(events) = job_rx.recv() => {
+                jobs.finished(&context, &job_tx);
+                // A re-shoot's image may be in the log already: store it first.
+                images.store_new(&camera, &mut buffer, &mission, plan, tolerance, &mut dataset, &mut state, &mut pending, now_s).await?;
+                for event in events {
+                    pending.extend(state.step(event, now_s));
+                }
+            }
+            received = telemetry_rx.recv() => match received {
+                Ok(r) => buffer_sample(&mut buffer, &r.message),
+                Err(tokio::sync::broadcast::error::RecvError::Lagged(n)) => tracing::warn!("pose buffer lagged {n} messages"),
+                Err(tokio::sync::broadcast::error::RecvError::Closed) => return Err(FlyError::Other("the link closed".into())),
+            },
+            Some(command) = async { match commands.as_mut() { Some(c) => c.recv().await, None => std::future::pending().await } } => {
+                images.last_nonce = Some(command.nonce.clone());
+                let operator = match command.command {
+                    OperatorCommand::Pause => Some(Operator::Pause),
+                    OperatorCommand::Resume => Some(Operator::Resume),
+                    OperatorCommand::Rtl => Some(Operator::ReturnToLaunch),
+                    OperatorCommand::Abort => Some(Operator::Abort),
+                    OperatorCommand::Status => None,
+                };
+                match operator {
+                    Some(op) => pending.extend(state.step(Event::Operator(op), now_s)),
+                    None => pending.push(Action::Acknowledge { accepted: true, reason: format!("phase {}, {} of {} captures stored", state.phase.name(), state.stored.len(), plan.captures.len()) }),
+                }
+            }
+            _ = ticker.tick() => {
+                images.store_new(&camera, &mut buffer, &mission, plan, tolerance, &mut dataset, &mut state, &mut pending, now_s).await?;
+                for event in watcher.events(&vehicle, &state, plan, &envelope, &frame) {
+                    pending.extend(state.step(event, now_s));
+                }
+                pending.extend(state.step(Event::Tick, now_s));
+                if let Some(m) = &mqtt {
+                    m.publish_telemetry(telemetry_json(&vehicle));
+                }
+            }
+        }
+    }
+    jobs.cancel();
+    let manifest_state = dataset.close(now_utc_us())?;
+    drop(manifest_state);
+    let summary = FlightSummary {
+        phase: state.phase.clone(),
+        sortie: Some(mission.sortie.index),
+        sortie_captures: mission.plan.captures().count(),
+        stored: dataset.frames().len(),
+        planned: plan.captures.len(),
+        reshot: state.reshot.iter().copied().collect(),
+        given_up: state.given_up.iter().copied().collect(),
+        resume_capture: state.resume_capture,
+        unmatched_images: images.unmatched,
+        fallback_poses: images.fallback,
+    };
+    publish_result(&mqtt, &summary, &dataset);
+    Ok(summary)
+}
+
+fn publish_result(mqtt: &Option<Mqtt>, summary: &FlightSummary, dataset: &Dataset) {
+    if let Some(m) = mqtt {
+        let manifest = serde_json::to_value(dataset.manifest()).unwrap_or_default();
+        let _ = m.publish_result(json!({"summary": summary, "manifest": manifest}));
+    }
+}
+
+fn open_dataset(vehicle: &Vehicle, config: &FlyConfig) -> Result<Dataset, FlyError> {
+    if config.resume && config.out_dir.join("journal.jsonl").exists() {
+        return Ok(Dataset::resume(&config.out_dir, Some(&config.plan_sha256))?);
+    }
+    let spec = &config.plan.spec;
+    let camera = &spec.camera;
+    let header = DatasetHeader {
+        schema_version: 1,
+        mission_name: spec.name.clone(),
+        spec_sha256: config.spec_sha256.clone(),
+        plan_sha256: config.plan_sha256.clone(),
+        vehicle: VehicleIdentity {
+            system_id: vehicle.target().system_id,
+            autopilot: format!("{:?}", vehicle.firmware()),
+        },
+        camera: CameraInfo {
+            make: "MAVLink camera".to_string(),
+            model: format!("component {}", config.camera_component),
+            focal_length_mm: camera.focal_length_mm,
+            intrinsics: Intrinsics {
+                fl_x: camera.fx_px(),
+                fl_y: camera.fy_px(),
+                cx: camera.cx_px(),
+                cy: camera.cy_px(),
+                w: camera.image_width_px,
+                h: camera.image_height_px,
+                k1: 0.0,
+                k2: 0.0,
+                p1: 0.0,
+                p2: 0.0,
+            },
+        },
+        world_origin: spec.origin,
+        planned_captures: config.plan.captures.len(),
+        started_utc_us: now_utc_us(),
+    };
+    Ok(Dataset::create(&config.out_dir, header)?)
+}
+
+/// The sortie on the vehicle, when the vehicle is flying the one this
+/// dataset's last run uploaded (same item count).
+fn join_in_flight(vehicle: &Vehicle, config: &FlyConfig, home: Geodetic) -> Option<SortieMission> {
+    let heartbeat = vehicle.heartbeat()?;
+    if !heartbeat.armed {
+        return None;
+    }
+    let text = std::fs::read_to_string(config.out_dir.join(FLIGHT_FILE)).ok()?;
+    let file: FlightFile = serde_json::from_str(&text).ok()?;
+    let plan = &config.plan;
+    let frame = LocalFrame::new(plan.spec.origin);
+    let envelope = SafetyEnvelope::new(&plan.spec, &plan.solid, &frame);
+    let planned = plan.sorties.get(file.sortie)?;
+    let sortie = if file.first_capture == planned.first_capture {
+        planned.clone()
+    } else {
+        energy::sortie(plan, &envelope, file.first_capture..file.first_capture + file.capture_count, file.sortie)
+    };
+    let mission = follow(plan, sortie, home);
+    let total = vehicle.telemetry().snapshot().mission.map(|m| m.total).unwrap_or(0);
+    (usize::from(total) == mission.items.len() && mission.items.len() == file.items).then_some(mission)
+}
+
+/// Feeds the pose buffer from the autopilot's full-rate messages.
+fn buffer_sample(buffer: &mut PoseBuffer, message: &MavMessage) {
+    match message {
+        MavMessage::GLOBAL_POSITION_INT(m) => {
+            let g = Geodetic {
+                lat_deg: f64::from(m.lat) * 1e-7,
+                lon_deg: f64::from(m.lon) * 1e-7,
+                alt_amsl_m: f64::from(m.alt) * 1e-3,
+            };
+            buffer.push_position(m.time_boot_ms, &g);
+        }
+        MavMessage::ATTITUDE_QUATERNION(m) => {
+            let q = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+                f64::from(m.q1),
+                f64::from(m.q2),
+                f64::from(m.q3),
+                f64::from(m.q4),
+            ));
+            buffer.push_attitude(m.time_boot_ms, q);
+        }
+        MavMessage::GIMBAL_DEVICE_ATTITUDE_STATUS(m) => {
+            let q = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+                f64::from(m.q[0]),
+                f64::from(m.q[1]),
+                f64::from(m.q[2]),
+                f64::from(m.q[3]),
+            ));
+            let (_, pitch, yaw) = q.euler_angles();
+            // Yaw in the vehicle frame (flag YAW_IN_VEHICLE_FRAME) is what
+            // the stabilised model adds to the heading.
+            buffer.push_gimbal(m.time_boot_ms, GimbalAngles { pitch_deg: pitch.to_degrees(), yaw_deg: yaw.to_degrees() });
+        }
+        _ => {}
+    }
+}
+
+/// The camera reports already handled and what became of them.
+#[derive(Default)]
+struct ImageLog {
+    handled: BTreeSet<i32>,
+    unmatched: usize,
+    fallback: usize,
+    last_nonce: Option<String>,
+}
+
+impl ImageLog {
+    /// Tags and stores every new image report.
+    #[allow(clippy::too_many_arguments)]
+    async fn store_new(
+        &mut self,
+        camera: &Camera,
+        buffer: &mut PoseBuffer,
+        mission: &SortieMission,
+        plan: &MissionPlan,
+        tolerance: MatchTolerance,
+        dataset: &mut Dataset,
+        state: &mut FlightState,
+        pending: &mut Vec<Action>,
+        now_s: f64,
+    ) -> Result<(), FlyError> {
+        let new: Vec<CapturedImage> = {
+            let tracker = camera.tracker();
+            let tracker = tracker.lock().await;
+            tracker.images().filter(|i| !self.handled.contains(&i.image_index)).cloned().collect()
+        };
+        for image in new {
+            self.handled.insert(image.image_index);
+            if !image.captured {
+                pending.push(Action::Report {
+                    kind: "capture_failed".into(),
+                    message: format!("image {}: the camera reports a failed capture", image.image_index),
+                });
+                continue;
+            }
+            let commanded =
+                GimbalAngles { pitch_deg: mission.pitch_at_seq_deg(state.current_seq), yaw_deg: 0.0 };
+            let tagged = tag(buffer, &image, commanded);
+            if tagged.source == PoseSource::CameraMessage {
+                self.fallback += 1;
+            }
+            let centre = tagged.enu_from_camera.translation.vector;
+            let forward = tagged.enu_from_camera.rotation * Vector3::z();
+            let Some(capture_index) = match_capture(&plan.captures, &centre, &forward, tolerance) else {
+                self.unmatched += 1;
+                pending.push(Action::Report {
+                    kind: "unplanned_image".into(),
+                    message: format!(
+                        "image {} at ({:.2}, {:.2}, {:.2}) m matches no planned capture",
+                        image.image_index, centre.x, centre.y, centre.z
+                    ),
+                });
+                continue;
+            };
+            let Some(path) = image.file_url.strip_prefix("file://").map(PathBuf::from) else {
+                pending.push(Action::Report {
+                    kind: "capture_unreadable".into(),
+                    message: format!(
+                        "image {}: {:?} is not a file:// URL (MAVLink FTP and HTTP download are not implemented)",
+                        image.image_index, image.file_url
+                    ),
+                });
+                continue;
+            };
+            let q = tagged.enu_from_camera.rotation;
+            let record = FrameRecord {
+                capture_index,
+                image_index: image.image_index,
+                sortie: mission.sortie.index,
+                time_utc_us: if image.time_utc_us > 0 { image.time_utc_us } else { now_utc_us() },
+                lat_deg: tagged.geodetic.lat_deg,
+                lon_deg: tagged.geodetic.lon_deg,
+                alt_amsl_m: tagged.geodetic.alt_amsl_m,
+                position_enu_m: [centre.x, centre.y, centre.z],
+                enu_from_camera_wxyz: [q.w, q.i, q.j, q.k],
+                gimbal_pitch_deg: tagged.gimbal.pitch_deg,
+                gimbal_yaw_deg: tagged.gimbal.yaw_deg,
+                pose_source: tagged.source,
+                sync_residual_m: tagged.residual.map(|r| r.0),
+                sync_residual_deg: tagged.residual.map(|r| r.1),
+                reshot: matches!(state.phase, Phase::Reshooting { .. }),
+            };
+            let outcome = tokio::task::block_in_place(|| dataset.add_frame(&path, record))?;
+            if outcome == AddOutcome::Added {
+                pending.extend(state.step(Event::FrameStored { capture_index }, now_s));
+                pending.push(Action::Report {
+                    kind: "capture".into(),
+                    message: format!("capture {capture_index} stored (image {})", image.image_index),
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+struct Tagged {
+    enu_from_camera: nalgebra::Isometry3<f64>,
+    geodetic: Geodetic,
+    gimbal: GimbalAngles,
+    source: PoseSource,
+    residual: Option<(f64, f64)>,
+}
+
+/// The camera pose of an image: from telemetry when the buffer covers its
+/// exposure, else from the camera message itself.
+fn tag(buffer: &PoseBuffer, image: &CapturedImage, commanded: GimbalAngles) -> Tagged {
+    let frame = buffer.frame();
+    let reported = Geodetic { lat_deg: image.lat_deg, lon_deg: image.lon_deg, alt_amsl_m: image.alt_amsl_m };
+    let message_rotation = pose_sync::enu_from_camera_of_message_q(image.attitude_q_wxyz);
+    let time_ms = f64::from(image.time_boot_ms);
+    match (buffer.camera_at(time_ms, commanded), buffer.vehicle_at(time_ms)) {
+        (Ok(pose), Ok(vehicle)) => {
+            // The message gives the vehicle's position and the camera's
+            // attitude at exposure: compare like with like.
+            let reported_enu = frame.enu_from_geodetic(&reported);
+            let message = nalgebra::Isometry3::from_parts(nalgebra::Translation3::from(reported_enu), message_rotation);
+            let ours = nalgebra::Isometry3::from_parts(
+                nalgebra::Translation3::from(vehicle.position_enu_m),
+                pose.enu_from_camera.rotation,
+            );
+            Tagged {
+                enu_from_camera: pose.enu_from_camera,
+                geodetic: pose.geodetic,
+                gimbal: pose.gimbal,
+                source: PoseSource::Telemetry,
+                residual: Some(pose_sync::residual(&ours, &message)),
+            }
+        }
+        (Err(e), _) | (_, Err(e)) => {
+            tracing::warn!(image = image.image_index, "{e}; tagging from the camera message");
+            let centre = frame.enu_from_geodetic(&reported);
+            Tagged {
+                enu_from_camera: nalgebra::Isometry3::from_parts(nalgebra::Translation3::from(centre), message_rotation),
+                geodetic: reported,
+                gimbal: commanded,
+                source: PoseSource::CameraMessage,
+                residual: None,
+            }
+        }
+    }
+}
+
+/// Derives events from the heartbeat and telemetry, each once per change.
+struct Watcher {
+    mode: Option<FlightMode>,
+    alive: bool,
+    airborne_seen: bool,
+    battery_warned: bool,
+    violation: bool,
+}
+
+impl Watcher {
+    fn new(vehicle: &Vehicle) -> Self {
+        let armed = vehicle.heartbeat().is_some_and(|h| h.armed);
+        Watcher { mode: None, alive: true, airborne_seen: armed, battery_warned: false, violation: false }
+    }
+
+    fn events(
+        &mut self,
+        vehicle: &Vehicle,
+        state: &FlightState,
+        plan: &MissionPlan,
+        envelope: &SafetyEnvelope,
+        frame: &LocalFrame,
+    ) -> Vec<Event> {
+        let mut events = Vec::new();
+        let heartbeat = vehicle.heartbeat();
+        let alive = heartbeat.as_ref().is_some_and(|h| h.alive);
+        if alive != self.alive {
+            self.alive = alive;
+            events.push(if alive { Event::LinkRecovered } else { Event::LinkLost });
+        }
+        if !alive {
+            return events;
+        }
+        let t = vehicle.telemetry().snapshot();
+        if let Some(m) = t.mission {
+            events.push(Event::MissionProgress { current_seq: m.current_seq });
+        }
+        if let Some(h) = &heartbeat {
+            if self.mode != Some(h.mode) {
+                self.mode = Some(h.mode);
+                events.push(Event::Mode(h.mode));
+            }
+            let above_ground = t.position.is_some_and(|p| p.relative_alt_m > 1.0);
+            if h.armed && above_ground {
+                self.airborne_seen = true;
+            }
+            if self.airborne_seen && !h.armed {
+                events.push(Event::Landed);
+            }
+        }
+        if !state.phase.airborne() {
+            return events;
+        }
+        let spec = &plan.spec;
+        if let Some(p) = t.position {
+            let enu = frame.enu_from_geodetic(&Geodetic {
+                lat_deg: p.lat_deg,
+                lon_deg: p.lon_deg,
+                alt_amsl_m: p.alt_amsl_m,
+            });
+            let home = Vector3::from(plan.home_enu_m);
+            if let Some(b) = t.battery.and_then(|b| b.remaining_pct)
+                && !self.battery_warned
+            {
+                // Energy to fly home and descend, plus the reserve.
+                let distance_m = (enu.xy() - home.xy()).norm();
+                let time_s = distance_m / spec.cruise_speed_m_s + p.relative_alt_m.max(0.0) / spec.max_descent_m_s;
+                let return_pct =
+                    (time_s * spec.hover_power_w / 3600.0 / spec.battery_wh + spec.reserve_fraction) * 100.0;
+                if b < return_pct + BATTERY_MARGIN_PCT {
+                    self.battery_warned = true;
+                    events.push(Event::BatteryLow { remaining_pct: b });
+                }
+            }
+            if p.relative_alt_m > 1.0 && !self.violation {
+                let standoff_m = plan.solid.distance_m(&enu);
+                let fence_ok = envelope.inside_fence(&Vector2::new(enu.x, enu.y))
+                    || envelope.inside_fence(&(Vector2::new(enu.x, enu.y) * (1.0 - FENCE_MARGIN_M / enu.xy().norm().max(1.0))));
+                let what = if !fence_ok {
+                    Some(format!("outside the geofence at ({:.1}, {:.1}) m", enu.x, enu.y))
+                } else if standoff_m < spec.min_standoff_m - STANDOFF_MARGIN_M {
+                    Some(format!("{standoff_m:.2} m from the structure (minimum {:.1} m)", spec.min_standoff_m))
+                } else if p.relative_alt_m > spec.max_altitude_agl_m + ALTITUDE_MARGIN_M {
+                    Some(format!("{:.1} m above home (ceiling {:.1} m)", p.relative_alt_m, spec.max_altitude_agl_m))
+                } else {
+                    None
+                };
+                if let Some(what) = what {
+                    self.violation = true;
+                    events.push(Event::SafetyViolation(what));
+                }
+            }
+        }
+        events
+    }
+}
+
+fn telemetry_json(vehicle: &Vehicle) -> serde_json::Value {
+    let t = vehicle.telemetry().snapshot();
+    let stats = vehicle.link().stats();
+    json!({
+        "time_utc_us": now_utc_us(),
+        "position": t.position,
+        "attitude": t.attitude,
+        "battery": t.battery,
+        "mission": t.mission,
+        "link": {"alive": vehicle.heartbeat().is_some_and(|h| h.alive), "sequence_gaps": stats.sequence_gaps},
+    })
+}
+
+/// What a job needs.
+#[derive(Clone)]
+struct JobContext {
+    vehicle: Arc<Vehicle>,
+    mission: Arc<SortieMission>,
+    camera: Arc<Camera>,
+    frame: LocalFrame,
+    config: FlyConfig,
+}
+
+/// One vehicle command sequence at a time; RTL cancels and goes first.
+struct Jobs {
+    queue: VecDeque<Action>,
+    running: Option<tokio::task::JoinHandle<()>>,
+}
+
+impl Jobs {
+    fn push(&mut self, action: Action, context: &JobContext, done: &mpsc::UnboundedSender<Vec<Event>>) {
+        if action == Action::ReturnToLaunch {
+            self.cancel();
+            self.queue.push_front(action);
+        } else {
+            self.queue.push_back(action);
+        }
+        if self.running.is_none() {
+            self.start_next(context, done);
+        }
+    }
+
+    fn finished(&mut self, context: &JobContext, done: &mpsc::UnboundedSender<Vec<Event>>) {
+        self.running = None;
+        self.start_next(context, done);
+    }
+
+    fn start_next(&mut self, context: &JobContext, done: &mpsc::UnboundedSender<Vec<Event>>) {
+        if let Some(action) = self.queue.pop_front() {
+            let context = context.clone();
+            let done = done.clone();
+            self.running = Some(tokio::spawn(async move {
+                let events = run_job(&context, action).await;
+                let _ = done.send(events);
+            }));
+        }
+    }
+
+    fn cancel(&mut self) {
+        self.queue.clear();
+        if let Some(job) = self.running.take() {
+            job.abort();
+        }
+    }
+}
+
+async fn run_job(context: &JobContext, action: Action) -> Vec<Event> {
+    let vehicle = &context.vehicle;
+    let mission = &context.mission;
+    let config = &context.config;
+    let refused = |what: &str, e: &dyn std::fmt::Display| vec![Event::Refused(format!("{what}: {e}"))];
+    match action {
+        Action::Preflight => {
+            let facts = match preflight::facts(vehicle, config.baseline.as_ref(), config.apply_baseline, config.preflight_wait)
+                .await
+            {
+                Ok(f) => f,
+                Err(e) => return vec![Event::Refused(e)],
+            };
+            let verdict = preflight::judge(&config.plan, mission, &facts, config.force);
+            for note in &verdict.notes {
+                tracing::info!("preflight: {note}");
+            }
+            if verdict.refusals.is_empty() {
+                vec![Event::PreflightPassed]
+            } else {
+                vec![Event::Refused(format!("preflight: {}", verdict.refusals.join("; ")))]
+            }
+        }
+        Action::Upload => {
+            let wire = match list_to_wire(&mission.items, MavMissionType::MAV_MISSION_TYPE_MISSION) {
+                Ok(w) => w,
+                Err(e) => return refused("mission items", &e),
+            };
+            if let Err(e) = vehicle.upload_verified(wire, MavMissionType::MAV_MISSION_TYPE_MISSION).await {
+                return refused("upload", &e);
+            }
+            let file = FlightFile {
+                sortie: mission.sortie.index,
+                first_capture: mission.sortie.first_capture,
+                capture_count: mission.sortie.capture_count,
+                items: mission.items.len(),
+            };
+            let bytes = serde_json::to_vec_pretty(&file).unwrap_or_default();
+            if let Err(e) = crate::fs_atomic::write(&config.out_dir.join(FLIGHT_FILE), &bytes) {
+                return refused("recording the sortie", &e);
+            }
+            vec![Event::Uploaded]
+        }
+        Action::Arm => match vehicle.arm(false).await {
+            Ok(_) => match vehicle.wait_armed(true, Duration::from_secs(5)).await {
+                Ok(()) => vec![Event::Armed],
+                Err(e) => refused("arm", &e),
+            },
+            Err(e) => refused("arm", &e),
+        },
+        Action::StartMission => match vehicle.start_mission(mission.items.len() as u16).await {
+            Ok(()) => vec![Event::MissionStarted],
+            Err(e) => refused("mission start", &e),
+        },
+        Action::Hold => match vehicle.pause_mission().await {
+            Ok(()) => Vec::new(),
+            Err(e) => refused("hold", &e),
+        },
+        Action::ResumeMission { seq } => {
+            // A re-shoot moved the gimbal: set it back to what the mission
+            // had commanded at this item before continuing.
+            let pitch = mission.pitch_at_seq_deg(seq);
+            if let Err(e) = vehicle.point_gimbal(pitch, 0.0, false).await {
+                return refused("gimbal", &e);
+            }
+            match vehicle.resume_mission_from(seq).await {
+                Ok(()) => Vec::new(),
+                Err(e) => refused("mission resume", &e),
+            }
+        }
+        Action::ReturnToLaunch => match vehicle.return_to_launch().await {
+            Ok(_) => Vec::new(),
+            Err(e) => refused("return to launch", &e),
+        },
+        Action::Reshoot { capture_index } => {
+            if let Err(e) = reshoot(context, capture_index).await {
+                tracing::warn!(capture_index, "re-shoot failed: {e}");
+            }
+            vec![Event::ReshootDone { capture_index }]
+        }
+        Action::Report { .. } | Action::Acknowledge { .. } | Action::Finish => Vec::new(),
+    }
+}
+
+/// Flies back to a planned capture pose and shoots it.
+async fn reshoot(context: &JobContext, capture_index: usize) -> Result<(), String> {
+    let vehicle = &context.vehicle;
+    let capture = context.config.plan.captures.get(capture_index).ok_or("no such capture")?;
+    let target = Vector3::from(capture.position_enu_m);
+    let g = context.frame.geodetic_from_enu(&target);
+    vehicle.reposition(g.lat_deg, g.lon_deg, g.alt_amsl_m, Some(capture.yaw_deg)).await.map_err(|e| e.to_string())?;
+    vehicle.point_gimbal(capture.gimbal_pitch_deg, 0.0, false).await.map_err(|e| e.to_string())?;
+    let frame = context.frame.clone();
+    let yaw = capture.yaw_deg;
+    vehicle
+        .wait_until("the re-shoot pose", context.config.reshoot_timeout, move |t, _| {
+            let (Some(p), Some(a)) = (t.position, t.attitude) else { return false };
+            let here = frame.enu_from_geodetic(&Geodetic { lat_deg: p.lat_deg, lon_deg: p.lon_deg, alt_amsl_m: p.alt_amsl_m });
+            let yaw_error = (a.yaw_deg - yaw + 540.0).rem_euclid(360.0) - 180.0;
+            (here - target).norm() < 0.3 && yaw_error.abs() < 3.0
+        })
+        .await
+        .map_err(|e| e.to_string())?;
+    // Let the gimbal and the vehicle settle before the shot.
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let mut count = context.camera.image_count();
+    let before = *count.borrow();
+    vehicle.capture(&context.camera).await.map_err(|e| e.to_string())?;
+    tokio::time::timeout(Duration::from_secs(10), count.wait_for(|n| *n > before))
+        .await
+        .map_err(|_| "no image report within 10 s".to_string())?
+        .map_err(|e| e.to_string())?;
+    Ok(())
+}
+
+/// Whether `dir` holds a dataset a `--resume` can continue.
+pub fn has_dataset(dir: &Path) -> bool {
+    dir.join("journal.jsonl").exists()
+}

@@ -1,0 +1,163 @@
+//! The onboard agent (`flight::supervisor`) against the simulated vehicle
+//! over real MAVLink sockets: a mission from `missions/` flown end to end,
+//! every planned capture stored and tagged, and the tags checked against
+//! the simulator's `truth.json`; the same through a lossy link.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Duration;
+
+use nalgebra::Vector3;
+use twinspect::capture::dataset::Dataset;
+use twinspect::capture::pose_sync::Mount;
+use twinspect::flight::state::Phase;
+use twinspect::flight::supervisor::{FlightSummary, FlyConfig, fly};
+use twinspect::link::heartbeat::Identity;
+use twinspect::link::param_file::ParamFile;
+use twinspect::link::transport::Address;
+use twinspect::link::{Link, LinkConfig};
+use twinspect::mission::planner::{self, MissionPlan};
+use twinspect::mission::spec::MissionSpec;
+use twinspect::vehicle::{Vehicle, VehicleConfig};
+use twinspect_sim::config::SimConfig;
+use twinspect_sim::faults::LinkFaults;
+use twinspect_sim::runner::{SimHandle, SimVehicle};
+use twinspect_sim::world::{Scene, Variant};
+
+fn repo() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn tower_plan() -> MissionPlan {
+    let spec = MissionSpec::load(&repo().join("missions/sim-tower.toml")).unwrap();
+    planner::plan(&spec).unwrap()
+}
+
+async fn spawn_sim(plan: &MissionPlan, config: SimConfig) -> SimHandle {
+    let launch = plan.frame().geodetic_from_enu(&Vector3::from(plan.home_enu_m));
+    let home = twinspect_sim::geo::Geodetic {
+        lat_deg: launch.lat_deg,
+        lon_deg: launch.lon_deg,
+        alt_amsl_m: launch.alt_amsl_m,
+    };
+    let scene = Scene::builtin("tower", Variant::Reference).unwrap();
+    SimVehicle::spawn(SimConfig { home: Some(home), ..config }, Some(Arc::new(scene))).await.unwrap()
+}
+
+async fn connect(sim: &SimHandle) -> Arc<Vehicle> {
+    let link = Link::connect(LinkConfig::new(Address::UdpOut(sim.local_addr), Identity::companion(1))).await.unwrap();
+    Arc::new(Vehicle::connect(Arc::new(link), Duration::from_secs(5), VehicleConfig::default()).await.unwrap())
+}
+
+fn fly_config(plan: MissionPlan, out: &Path) -> FlyConfig {
+    let path = repo().join("firmware-config/px4/inspection-quad.params");
+    let baseline = ParamFile::parse(&path, &std::fs::read_to_string(&path).unwrap()).unwrap();
+    FlyConfig {
+        plan,
+        spec_sha256: "spec".into(),
+        plan_sha256: "plan".into(),
+        out_dir: out.to_path_buf(),
+        resume: false,
+        baseline: Some(baseline),
+        apply_baseline: true,
+        force: false,
+        camera_component: 100,
+        // The simulator's default mount (sim CameraConfig::default).
+        mount: Mount { offset_frd_m: Vector3::new(0.1, 0.0, 0.05) },
+        preflight_wait: Duration::from_secs(10),
+        reshoot_timeout: Duration::from_secs(30),
+    }
+}
+
+#[derive(serde::Deserialize)]
+struct TruthFrame {
+    image_index: i32,
+    position_enu_m: [f64; 3],
+    forward_enu: [f64; 3],
+}
+
+#[derive(serde::Deserialize)]
+struct TruthFile {
+    frames: Vec<TruthFrame>,
+}
+
+fn percentile(values: &mut [f64], p: f64) -> f64 {
+    values.sort_by(f64::total_cmp);
+    values[((values.len() - 1) as f64 * p).round() as usize]
+}
+
+/// Centre (m) and optical-axis (°) errors of every stored frame against the simulator's truth.
+fn pose_errors(dataset_dir: &Path, image_dir: &Path) -> (Vec<f64>, Vec<f64>) {
+    let truth: TruthFile = serde_json::from_str(&std::fs::read_to_string(image_dir.join("truth.json")).unwrap()).unwrap();
+    let dataset = Dataset::resume(dataset_dir, None).unwrap();
+    let (mut centre_m, mut axis_deg) = (Vec::new(), Vec::new());
+    for frame in dataset.frames() {
+        let t = truth.frames.iter().find(|t| t.image_index == frame.image_index).unwrap();
+        centre_m.push((Vector3::from(frame.position_enu_m) - Vector3::from(t.position_enu_m)).norm());
+        let [w, x, y, z] = frame.enu_from_camera_wxyz;
+        let q = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, y, z));
+        let forward = q * Vector3::z();
+        axis_deg.push(forward.dot(&Vector3::from(t.forward_enu)).clamp(-1.0, 1.0).acos().to_degrees());
+    }
+    (centre_m, axis_deg)
+}
+
+fn assert_complete(summary: &FlightSummary, plan: &MissionPlan, out: &Path) {
+    assert!(matches!(summary.phase, Phase::Finished { complete: true, early: None }), "{summary:?}");
+    assert_eq!(summary.stored, summary.sortie_captures, "{summary:?}");
+    let dataset = Dataset::resume(out, None).unwrap();
+    let mut stored: Vec<usize> = dataset.frames().iter().map(|f| f.capture_index).collect();
+    stored.sort();
+    let sortie = &plan.sorties[0];
+    let expected: Vec<usize> = (sortie.first_capture..sortie.first_capture + sortie.capture_count).collect();
+    assert_eq!(stored, expected, "every planned capture of the sortie, once");
+    let transforms: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("transforms.json")).unwrap()).unwrap();
+    let frames = transforms["frames"].as_array().unwrap();
+    assert_eq!(frames.len(), expected.len());
+    for f in frames {
+        assert!(out.join(f["file_path"].as_str().unwrap()).exists(), "{f}");
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_sim_tower_mission_is_flown_end_to_end_with_every_capture_stored_and_tagged_within_3_cm_and_0_3_degrees() {
+    let plan = tower_plan();
+    let sim = spawn_sim(&plan, SimConfig { time_scale: 5.0, ..SimConfig::default() }).await;
+    let vehicle = connect(&sim).await;
+    let out = tempfile::tempdir().unwrap();
+    let dataset_dir = out.path().join("capture");
+    let summary = fly(vehicle, fly_config(plan.clone(), &dataset_dir), None).await.unwrap();
+    assert_complete(&summary, &plan, &dataset_dir);
+    let (mut centre_m, mut axis_deg) = pose_errors(&dataset_dir, &sim.image_dir);
+    let (c95, a95) = (percentile(&mut centre_m, 0.95), percentile(&mut axis_deg, 0.95));
+    let (c50, a50) = (percentile(&mut centre_m, 0.5), percentile(&mut axis_deg, 0.5));
+    println!(
+        "pose tags vs truth over {} frames: centre median {:.4} m p95 {c95:.4} m max {:.4} m; axis median {a50:.3}° p95 {a95:.3}° max {:.3}°",
+        centre_m.len(),
+        c50,
+        centre_m.last().unwrap(),
+        axis_deg.last().unwrap()
+    );
+    assert!(c95 <= 0.03, "centre error p95 {c95} m");
+    assert!(a95 <= 0.3, "axis error p95 {a95}°");
+    sim.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn through_20_percent_packet_loss_each_way_every_capture_is_still_stored_once() {
+    let plan = tower_plan();
+    let faults = LinkFaults { loss: 0.2, ..LinkFaults::default() };
+    let sim = spawn_sim(
+        &plan,
+        SimConfig { time_scale: 5.0, faults_in: faults.clone(), faults_out: faults, ..SimConfig::default() },
+    )
+    .await;
+    let vehicle = connect(&sim).await;
+    let out = tempfile::tempdir().unwrap();
+    let dataset_dir = out.path().join("capture");
+    let summary = fly(vehicle.clone(), fly_config(plan.clone(), &dataset_dir), None).await.unwrap();
+    assert_complete(&summary, &plan, &dataset_dir);
+    assert!(vehicle.link().stats().sequence_gaps > 100, "the link was not lossy");
+    sim.shutdown().await;
+}
