@@ -2,3 +2,6 @@
 //! exposure (pose synchronisation) and the dataset on disk (geotagged
 //! images, nerfstudio `transforms.json`, `poses.csv`, `manifest.json` and
 //! the append-only journal that makes it crash-safe and resumable).
+
+pub mod dataset;
+pub mod exif;
