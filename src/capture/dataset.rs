@@ -483,6 +483,7 @@ impl Dataset {
         }
         let images = dir.join(IMAGES_DIR);
         fs::create_dir_all(&images).map_err(|source| io_error("create", &images, source))?;
+        remove_stale_temporaries(dir);
         remove_stale_temporaries(&images);
         let dataset = Dataset {
             dir: dir.to_path_buf(),
@@ -524,8 +525,8 @@ impl Dataset {
             image_width: camera.intrinsics.w,
             image_height: camera.intrinsics.h,
         };
-        let tagged =
-            geotag_jpeg(&source, &tags).map_err(|source| DatasetError::Exif { path: source_image.to_path_buf(), source })?;
+        let tagged = geotag_jpeg(&source, &tags)
+            .map_err(|source| DatasetError::Exif { path: source_image.to_path_buf(), source })?;
         // The image is durable (file and its name) before the journal names it.
         fs_atomic::write(&self.dir.join(image_relative_path(record.capture_index)), &tagged)?;
         sync_dir(&self.dir.join(IMAGES_DIR))?;
@@ -799,7 +800,10 @@ fn replay(path: &Path, bytes: &[u8]) -> Result<Replayed, DatasetError> {
             Err(error)
                 if number + 1 == lines.len()
                     && complete_len == bytes.len()
-                    && matches!(error.classify(), serde_json::error::Category::Syntax | serde_json::error::Category::Eof) => {}
+                    && matches!(
+                        error.classify(),
+                        serde_json::error::Category::Syntax | serde_json::error::Category::Eof
+                    ) => {}
             Err(error) => {
                 return Err(DatasetError::CorruptLine {
                     path: path.to_path_buf(),
@@ -902,14 +906,23 @@ fn validate_header(header: &DatasetHeader) -> Result<(), DatasetError> {
         || origin.lat_deg.abs() > 90.0
         || origin.lon_deg.abs() > 180.0
     {
-        return invalid("world_origin", "a WGS84 position (|lat| ≤ 90°, |lon| ≤ 180°, finite altitude)", format!("{origin:?}"));
+        return invalid(
+            "world_origin",
+            "a WGS84 position (|lat| ≤ 90°, |lon| ≤ 180°, finite altitude)",
+            format!("{origin:?}"),
+        );
     }
     Ok(())
 }
 
 fn validate_frame(record: &FrameRecord, planned_captures: usize) -> Result<(), DatasetError> {
     let invalid = |field, expected: &str, found: String| {
-        Err(DatasetError::InvalidFrame { capture_index: record.capture_index, field, expected: expected.to_string(), found })
+        Err(DatasetError::InvalidFrame {
+            capture_index: record.capture_index,
+            field,
+            expected: expected.to_string(),
+            found,
+        })
     };
     if record.capture_index >= planned_captures {
         return invalid(
@@ -946,7 +959,8 @@ fn validate_frame(record: &FrameRecord, planned_captures: usize) -> Result<(), D
     if (norm - 1.0).abs() > 1e-6 {
         return invalid("enu_from_camera_wxyz", "a unit quaternion (norm 1 ± 1e-6)", format!("norm {norm}"));
     }
-    for (field, value) in [("sync_residual_m", record.sync_residual_m), ("sync_residual_deg", record.sync_residual_deg)] {
+    for (field, value) in [("sync_residual_m", record.sync_residual_m), ("sync_residual_deg", record.sync_residual_deg)]
+    {
         if let Some(value) = value
             && !(value.is_finite() && value >= 0.0)
         {
@@ -999,11 +1013,11 @@ fn sync_dir(dir: &Path) -> Result<(), DatasetError> {
     Ok(())
 }
 
-/// Removes temporaries a killed atomic write left in `images/` (fs_atomic's
-/// `.name.tmp-PID`), so the folder holds only finished images. Best effort:
+/// Removes temporaries a killed atomic write left in `dir` (fs_atomic's
+/// `.name.tmp-PID`), so the folder holds only finished files. Best effort:
 /// a leftover temporary is harmless to readers.
-fn remove_stale_temporaries(images: &Path) {
-    let Ok(entries) = fs::read_dir(images) else { return };
+fn remove_stale_temporaries(dir: &Path) {
+    let Ok(entries) = fs::read_dir(dir) else { return };
     for entry in entries.flatten() {
         let name = entry.file_name();
         let name = name.to_string_lossy();
@@ -1140,7 +1154,10 @@ mod tests {
         let csv = fs::read_to_string(dir.join(POSES_FILE)).unwrap();
         let lines: Vec<&str> = csv.lines().collect();
         assert_eq!(lines[0], POSES_CSV_HEADER);
-        assert!(lines[3].starts_with("2,3,103,1,1700000003000000,47.397800000,8.545600000,508.0000,3.0000,-2.0000,20.0000,"));
+        assert!(
+            lines[3]
+                .starts_with("2,3,103,1,1700000003000000,47.397800000,8.545600000,508.0000,3.0000,-2.0000,20.0000,")
+        );
         assert!(lines[3].ends_with(",0.0000,0.0000,camera_message,0.0400,,false"), "{}", lines[3]);
 
         let manifest = json(&dir.join(MANIFEST_FILE));
@@ -1433,13 +1450,17 @@ mod tests {
         let journal_before = fs::read(before.join(JOURNAL_FILE)).unwrap();
         let journal_after = fs::read(after.join(JOURNAL_FILE)).unwrap();
         let line = &journal_after[journal_before.len()..];
+        let frames_after = Dataset::resume(&after, None).unwrap().frames().to_vec();
 
-        let mut states: Vec<(String, bool, Box<dyn Fn(&Path)>)> = Vec::new();
+        // (what, whether the frame's journal line is complete, the crash).
+        type Crash = Box<dyn Fn(&Path)>;
+        let mut states: Vec<(String, bool, Crash)> = Vec::new();
         states.push((
             "temporary image only".to_string(),
             false,
             Box::new(|dir: &Path| {
                 fs::write(dir.join("images/.frame_00001.jpg.tmp-4242"), &tiny_jpeg()[..40]).unwrap();
+                fs::write(dir.join(".poses.csv.tmp-4242"), b"index,cap").unwrap();
             }),
         ));
         for cut in 0..=line.len() {
@@ -1466,14 +1487,19 @@ mod tests {
             assert_eq!(indices, if *complete { vec![0, 1] } else { vec![0] }, "{what}");
             assert_consistent(&resumed);
             assert!(
-                fs::read_dir(dir.join(IMAGES_DIR)).unwrap().all(|e| !e.unwrap().file_name().to_string_lossy().starts_with('.')),
+                fs::read_dir(dir.join(IMAGES_DIR)).unwrap().all(|e| !e
+                    .unwrap()
+                    .file_name()
+                    .to_string_lossy()
+                    .starts_with('.')),
                 "{what}: temporaries are cleaned up"
             );
+            assert!(!dir.join(".poses.csv.tmp-4242").exists(), "{what}");
             let outcome = resumed.add_frame(&fixture.source, frame(1, 30.0)).unwrap();
             assert_eq!(outcome, if *complete { AddOutcome::Duplicate } else { AddOutcome::Added }, "{what}");
             drop(resumed);
             let again = Dataset::resume(&dir, None).unwrap_or_else(|e| panic!("{what}: {e}"));
-            assert_eq!(again.frames(), Dataset::resume(&after, None).unwrap().frames(), "{what}");
+            assert_eq!(again.frames(), frames_after, "{what}");
             assert_eq!(fs::read(dir.join(JOURNAL_FILE)).unwrap(), journal_after, "{what}");
             assert_consistent(&again);
         }

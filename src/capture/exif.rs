@@ -151,11 +151,7 @@ fn degrees_minutes_seconds(deg: f64) -> Vec<uR64> {
     let minutes = (total % MICRO_ARCSEC_PER_DEG) / 60_000_000;
     let micro_seconds = total % 60_000_000;
     // All three fit in u32: degrees ≤ 180, minutes < 60, micro_seconds < 6e7.
-    vec![
-        whole(degrees as u32),
-        whole(minutes as u32),
-        uR64 { nominator: micro_seconds as u32, denominator: 1_000_000 },
-    ]
+    vec![whole(degrees as u32), whole(minutes as u32), uR64 { nominator: micro_seconds as u32, denominator: 1_000_000 }]
 }
 
 /// A UTC civil time, from Unix microseconds.
