@@ -3,5 +3,7 @@
 //! images, nerfstudio `transforms.json`, `poses.csv`, `manifest.json` and
 //! the append-only journal that makes it crash-safe and resumable).
 
+pub mod dataset;
+pub mod exif;
 pub mod matching;
 pub mod pose_sync;
