@@ -88,7 +88,8 @@ fn percentile(values: &mut [f64], p: f64) -> f64 {
 
 /// Centre (m) and optical-axis (°) errors of every stored frame against the simulator's truth.
 fn pose_errors(dataset_dir: &Path, image_dir: &Path) -> (Vec<f64>, Vec<f64>) {
-    let truth: TruthFile = serde_json::from_str(&std::fs::read_to_string(image_dir.join("truth.json")).unwrap()).unwrap();
+    let truth: TruthFile =
+        serde_json::from_str(&std::fs::read_to_string(image_dir.join("truth.json")).unwrap()).unwrap();
     let dataset = Dataset::resume(dataset_dir, None).unwrap();
     let (mut centre_m, mut axis_deg) = (Vec::new(), Vec::new());
     for frame in dataset.frames() {

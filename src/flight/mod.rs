@@ -5,3 +5,4 @@ pub mod preflight;
 pub mod sortie;
 pub mod state;
 pub mod supervisor;
+pub mod watch;

@@ -18,7 +18,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use mavlink::dialects::ardupilotmega::{MavMessage, MavMissionType};
-use nalgebra::{UnitQuaternion, Vector2, Vector3};
+use nalgebra::{UnitQuaternion, Vector3};
 use serde::Serialize;
 use serde_json::json;
 use tokio::sync::mpsc;
@@ -26,6 +26,7 @@ use tokio::sync::mpsc;
 use super::preflight;
 use super::sortie::{SortieMission, follow, next_sortie};
 use super::state::{Action, Event, FlightState, Operator, Phase};
+use super::watch::Watcher;
 use crate::capture::dataset::{
     AddOutcome, CameraInfo, Dataset, DatasetHeader, FrameRecord, Intrinsics, PoseSource, VehicleIdentity,
 };
@@ -33,7 +34,6 @@ use crate::capture::matching::{MatchTolerance, match_capture, tolerance_for};
 use crate::capture::pose_sync::{self, GimbalAngles, Mount, PoseBuffer};
 use crate::geo::{Geodetic, LocalFrame};
 use crate::link::camera::{CaptureTrackerConfig, CapturedImage};
-use crate::link::modes::FlightMode;
 use crate::link::param_file::ParamFile;
 use crate::mission::energy;
 use crate::mission::path::SafetyEnvelope;
@@ -46,13 +46,6 @@ use crate::vehicle::{Vehicle, mission::list_to_wire};
 const TICK: Duration = Duration::from_millis(100);
 /// Largest telemetry gap the pose is interpolated across, milliseconds.
 const MAX_POSE_GAP_MS: f64 = 250.0;
-/// Safety margins before telemetry counts as a violation (GNSS noise and
-/// tracking error must not trip them).
-const FENCE_MARGIN_M: f64 = 1.0;
-const STANDOFF_MARGIN_M: f64 = 0.5;
-const ALTITUDE_MARGIN_M: f64 = 2.0;
-/// Battery above the computed return level that triggers the return, percent.
-const BATTERY_MARGIN_PCT: f64 = 3.0;
 /// File the supervisor keeps beside the dataset: which sortie is on the
 /// vehicle, so a restarted agent can follow it in the air.
 const FLIGHT_FILE: &str = "flight.json";
@@ -207,7 +200,7 @@ pub async fn fly(
         frame: frame.clone(),
         config: config.clone(),
     };
-    let mut watcher = Watcher::new(&vehicle);
+    let mut watcher = Watcher::new(vehicle.heartbeat().is_some_and(|h| h.armed));
     let mut images = ImageLog::default();
     let mut ticker = tokio::time::interval(TICK);
     let mut last_phase = String::new();
@@ -278,7 +271,8 @@ pub async fn fly(
             }
             _ = ticker.tick() => {
                 images.store_new(&camera, &mut buffer, &mission, plan, tolerance, &mut dataset, &mut state, &mut pending, now_s).await?;
-                for event in watcher.events(&vehicle, &state, plan, &envelope, &frame) {
+                let telemetry = vehicle.telemetry().snapshot();
+                for event in watcher.events(&telemetry, vehicle.heartbeat().as_ref(), &state, plan, &envelope, &frame) {
                     pending.extend(state.step(event, now_s));
                 }
                 pending.extend(state.step(Event::Tick, now_s));
@@ -406,7 +400,8 @@ fn buffer_sample(buffer: &mut PoseBuffer, message: &MavMessage) {
             let (_, pitch, yaw) = q.euler_angles();
             // Yaw in the vehicle frame (flag YAW_IN_VEHICLE_FRAME) is what
             // the stabilised model adds to the heading.
-            buffer.push_gimbal(m.time_boot_ms, GimbalAngles { pitch_deg: pitch.to_degrees(), yaw_deg: yaw.to_degrees() });
+            buffer
+                .push_gimbal(m.time_boot_ms, GimbalAngles { pitch_deg: pitch.to_degrees(), yaw_deg: yaw.to_degrees() });
         }
         _ => {}
     }
@@ -450,8 +445,7 @@ impl ImageLog {
                 });
                 continue;
             }
-            let commanded =
-                GimbalAngles { pitch_deg: mission.pitch_at_seq_deg(state.current_seq), yaw_deg: 0.0 };
+            let commanded = GimbalAngles { pitch_deg: mission.pitch_at_seq_deg(state.current_seq), yaw_deg: 0.0 };
             let tagged = tag(buffer, &image, commanded);
             if tagged.source == PoseSource::CameraMessage {
                 self.fallback += 1;
@@ -547,110 +541,16 @@ fn tag(buffer: &PoseBuffer, image: &CapturedImage, commanded: GimbalAngles) -> T
             tracing::warn!(image = image.image_index, "{e}; tagging from the camera message");
             let centre = frame.enu_from_geodetic(&reported);
             Tagged {
-                enu_from_camera: nalgebra::Isometry3::from_parts(nalgebra::Translation3::from(centre), message_rotation),
+                enu_from_camera: nalgebra::Isometry3::from_parts(
+                    nalgebra::Translation3::from(centre),
+                    message_rotation,
+                ),
                 geodetic: reported,
                 gimbal: commanded,
                 source: PoseSource::CameraMessage,
                 residual: None,
             }
         }
-    }
-}
-
-/// Derives events from the heartbeat and telemetry, each once per change.
-struct Watcher {
-    mode: Option<FlightMode>,
-    alive: bool,
-    airborne_seen: bool,
-    battery_warned: bool,
-    violation: bool,
-}
-
-impl Watcher {
-    fn new(vehicle: &Vehicle) -> Self {
-        let armed = vehicle.heartbeat().is_some_and(|h| h.armed);
-        Watcher { mode: None, alive: true, airborne_seen: armed, battery_warned: false, violation: false }
-    }
-
-    fn events(
-        &mut self,
-        vehicle: &Vehicle,
-        state: &FlightState,
-        plan: &MissionPlan,
-        envelope: &SafetyEnvelope,
-        frame: &LocalFrame,
-    ) -> Vec<Event> {
-        let mut events = Vec::new();
-        let heartbeat = vehicle.heartbeat();
-        let alive = heartbeat.as_ref().is_some_and(|h| h.alive);
-        if alive != self.alive {
-            self.alive = alive;
-            events.push(if alive { Event::LinkRecovered } else { Event::LinkLost });
-        }
-        if !alive {
-            return events;
-        }
-        let t = vehicle.telemetry().snapshot();
-        if let Some(m) = t.mission {
-            events.push(Event::MissionProgress { current_seq: m.current_seq });
-        }
-        if let Some(h) = &heartbeat {
-            if self.mode != Some(h.mode) {
-                self.mode = Some(h.mode);
-                events.push(Event::Mode(h.mode));
-            }
-            let above_ground = t.position.is_some_and(|p| p.relative_alt_m > 1.0);
-            if h.armed && above_ground {
-                self.airborne_seen = true;
-            }
-            if self.airborne_seen && !h.armed {
-                events.push(Event::Landed);
-            }
-        }
-        if !state.phase.airborne() {
-            return events;
-        }
-        let spec = &plan.spec;
-        if let Some(p) = t.position {
-            let enu = frame.enu_from_geodetic(&Geodetic {
-                lat_deg: p.lat_deg,
-                lon_deg: p.lon_deg,
-                alt_amsl_m: p.alt_amsl_m,
-            });
-            let home = Vector3::from(plan.home_enu_m);
-            if let Some(b) = t.battery.and_then(|b| b.remaining_pct)
-                && !self.battery_warned
-            {
-                // Energy to fly home and descend, plus the reserve.
-                let distance_m = (enu.xy() - home.xy()).norm();
-                let time_s = distance_m / spec.cruise_speed_m_s + p.relative_alt_m.max(0.0) / spec.max_descent_m_s;
-                let return_pct =
-                    (time_s * spec.hover_power_w / 3600.0 / spec.battery_wh + spec.reserve_fraction) * 100.0;
-                if b < return_pct + BATTERY_MARGIN_PCT {
-                    self.battery_warned = true;
-                    events.push(Event::BatteryLow { remaining_pct: b });
-                }
-            }
-            if p.relative_alt_m > 1.0 && !self.violation {
-                let standoff_m = plan.solid.distance_m(&enu);
-                let fence_ok = envelope.inside_fence(&Vector2::new(enu.x, enu.y))
-                    || envelope.inside_fence(&(Vector2::new(enu.x, enu.y) * (1.0 - FENCE_MARGIN_M / enu.xy().norm().max(1.0))));
-                let what = if !fence_ok {
-                    Some(format!("outside the geofence at ({:.1}, {:.1}) m", enu.x, enu.y))
-                } else if standoff_m < spec.min_standoff_m - STANDOFF_MARGIN_M {
-                    Some(format!("{standoff_m:.2} m from the structure (minimum {:.1} m)", spec.min_standoff_m))
-                } else if p.relative_alt_m > spec.max_altitude_agl_m + ALTITUDE_MARGIN_M {
-                    Some(format!("{:.1} m above home (ceiling {:.1} m)", p.relative_alt_m, spec.max_altitude_agl_m))
-                } else {
-                    None
-                };
-                if let Some(what) = what {
-                    self.violation = true;
-                    events.push(Event::SafetyViolation(what));
-                }
-            }
-        }
-        events
     }
 }
 
@@ -727,12 +627,13 @@ async fn run_job(context: &JobContext, action: Action) -> Vec<Event> {
     let refused = |what: &str, e: &dyn std::fmt::Display| vec![Event::Refused(format!("{what}: {e}"))];
     match action {
         Action::Preflight => {
-            let facts = match preflight::facts(vehicle, config.baseline.as_ref(), config.apply_baseline, config.preflight_wait)
-                .await
-            {
-                Ok(f) => f,
-                Err(e) => return vec![Event::Refused(e)],
-            };
+            let facts =
+                match preflight::facts(vehicle, config.baseline.as_ref(), config.apply_baseline, config.preflight_wait)
+                    .await
+                {
+                    Ok(f) => f,
+                    Err(e) => return vec![Event::Refused(e)],
+                };
             let verdict = preflight::judge(&config.plan, mission, &facts, config.force);
             for note in &verdict.notes {
                 tracing::info!("preflight: {note}");
@@ -817,7 +718,8 @@ async fn reshoot(context: &JobContext, capture_index: usize) -> Result<(), Strin
     vehicle
         .wait_until("the re-shoot pose", context.config.reshoot_timeout, move |t, _| {
             let (Some(p), Some(a)) = (t.position, t.attitude) else { return false };
-            let here = frame.enu_from_geodetic(&Geodetic { lat_deg: p.lat_deg, lon_deg: p.lon_deg, alt_amsl_m: p.alt_amsl_m });
+            let here =
+                frame.enu_from_geodetic(&Geodetic { lat_deg: p.lat_deg, lon_deg: p.lon_deg, alt_amsl_m: p.alt_amsl_m });
             let yaw_error = (a.yaw_deg - yaw + 540.0).rem_euclid(360.0) - 180.0;
             (here - target).norm() < 0.3 && yaw_error.abs() < 3.0
         })
