@@ -29,6 +29,7 @@ mod compare;
 mod firmware_config;
 mod ground_station;
 mod link;
+mod mqtt;
 mod plan;
 mod replay;
 mod report_html;

@@ -312,6 +312,7 @@ impl Mqtt {
             last_state: None,
             state_dirty: false,
             telemetry_last_sent: None,
+            started_at: Instant::now(),
             backoff: RECONNECT_BACKOFF_MIN,
             failures_logged: 0,
         };
@@ -476,6 +477,7 @@ struct Driver {
     last_state: Option<Value>,
     state_dirty: bool,
     telemetry_last_sent: Option<Instant>,
+    started_at: Instant,
     backoff: Duration,
     failures_logged: u32,
 }
@@ -674,7 +676,9 @@ impl Driver {
         if !self.connected || lock(&self.shared.telemetry).is_none() {
             return None;
         }
-        Some(self.telemetry_last_sent.map_or_else(Instant::now, |last| last + self.telemetry_min_interval))
+        // Never sent: due since the driver started (a fixed instant, so
+        // `due <= now` holds in `pump`).
+        Some(self.telemetry_last_sent.map_or(self.started_at, |last| last + self.telemetry_min_interval))
     }
 
     fn submit(&mut self, topic: &str, qos: QoS, retain: bool, payload: String, tag: Tag) -> bool {
