@@ -33,6 +33,7 @@ mod firmware_config;
 mod flight;
 mod ground_station;
 mod link;
+mod mqtt;
 mod plan;
 mod replay;
 mod report_html;
