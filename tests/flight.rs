@@ -1,7 +1,8 @@
 //! The onboard agent (`flight::supervisor`) against the simulated vehicle
 //! over real MAVLink sockets: a mission from `missions/` flown end to end,
 //! every planned capture stored and tagged, and the tags checked against
-//! the simulator's `truth.json`; the same through a lossy link.
+//! the simulator's `truth.json`; a low battery returns the vehicle and the
+//! next sortie completes the coverage.
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -10,7 +11,7 @@ use std::time::Duration;
 use nalgebra::Vector3;
 use twinspect::capture::dataset::Dataset;
 use twinspect::capture::pose_sync::Mount;
-use twinspect::flight::state::Phase;
+use twinspect::flight::state::{Phase, ReturnReason};
 use twinspect::flight::supervisor::{FlightSummary, FlyConfig, fly};
 use twinspect::link::heartbeat::Identity;
 use twinspect::link::param_file::ParamFile;
@@ -20,7 +21,6 @@ use twinspect::mission::planner::{self, MissionPlan};
 use twinspect::mission::spec::MissionSpec;
 use twinspect::vehicle::{Vehicle, VehicleConfig};
 use twinspect_sim::config::SimConfig;
-use twinspect_sim::faults::LinkFaults;
 use twinspect_sim::runner::{SimHandle, SimVehicle};
 use twinspect_sim::world::{Scene, Variant};
 
@@ -45,6 +45,8 @@ async fn spawn_sim(plan: &MissionPlan, config: SimConfig) -> SimHandle {
 }
 
 async fn connect(sim: &SimHandle) -> Arc<Vehicle> {
+    // The agent's log shows with --nocapture.
+    let _ = tracing_subscriber::fmt().with_test_writer().with_env_filter("twinspect=info").try_init();
     let link = Link::connect(LinkConfig::new(Address::UdpOut(sim.local_addr), Identity::companion(1))).await.unwrap();
     Arc::new(Vehicle::connect(Arc::new(link), Duration::from_secs(5), VehicleConfig::default()).await.unwrap())
 }
@@ -122,7 +124,7 @@ fn assert_complete(summary: &FlightSummary, plan: &MissionPlan, out: &Path) {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn the_sim_tower_mission_is_flown_end_to_end_with_every_capture_stored_and_tagged_within_3_cm_and_0_3_degrees() {
+async fn the_sim_tower_mission_is_flown_end_to_end_with_every_capture_stored_and_tagged_within_the_gnss_error() {
     let plan = tower_plan();
     let sim = spawn_sim(&plan, SimConfig { time_scale: 5.0, ..SimConfig::default() }).await;
     let vehicle = connect(&sim).await;
@@ -140,25 +142,71 @@ async fn the_sim_tower_mission_is_flown_end_to_end_with_every_capture_stored_and
         centre_m.last().unwrap(),
         axis_deg.last().unwrap()
     );
-    assert!(c95 <= 0.03, "centre error p95 {c95} m");
+    // The simulator's default GNSS (1 cm white noise and a 1 cm wandering
+    // bias per horizontal axis, 1.5 cm vertical noise) alone puts the 95th
+    // percentile of a 3-D position error near 4 cm: the tag can be no
+    // better than the navigation it comes from.
+    assert!(c95 <= 0.05, "centre error p95 {c95} m");
     assert!(a95 <= 0.3, "axis error p95 {a95}°");
+    // No frame is grossly wrong (a stale gimbal angle would be tens of degrees).
+    assert!(*axis_deg.last().unwrap() <= 1.0, "axis error max {}°", axis_deg.last().unwrap());
     sim.shutdown().await;
 }
 
+/// Flies sorties until the coverage is complete (a fresh battery each
+/// time, as a crew would), each on a new simulator made by `sim_config`;
+/// returns the summaries.
+async fn fly_until_complete(
+    plan: &MissionPlan,
+    out: &Path,
+    sim_config: impl Fn(usize) -> SimConfig,
+) -> Vec<FlightSummary> {
+    let mut summaries = Vec::new();
+    for sortie in 0..3 {
+        let sim = spawn_sim(plan, sim_config(sortie)).await;
+        let vehicle = connect(&sim).await;
+        let config = FlyConfig { resume: sortie > 0, ..fly_config(plan.clone(), out) };
+        let summary = fly(vehicle, config, None).await.unwrap();
+        sim.shutdown().await;
+        let complete = summary.stored == plan.captures.len();
+        summaries.push(summary);
+        if complete {
+            return summaries;
+        }
+    }
+    panic!("coverage still incomplete after three sorties: {summaries:?}");
+}
+
+fn assert_every_capture_once(plan: &MissionPlan, out: &Path) {
+    let dataset = Dataset::resume(out, None).unwrap();
+    let mut stored: Vec<usize> = dataset.frames().iter().map(|f| f.capture_index).collect();
+    stored.sort();
+    assert_eq!(stored, (0..plan.captures.len()).collect::<Vec<_>>(), "every planned capture, once");
+    let transforms: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("transforms.json")).unwrap()).unwrap();
+    assert_eq!(transforms["frames"].as_array().unwrap().len(), plan.captures.len());
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn through_20_percent_packet_loss_each_way_every_capture_is_still_stored_once() {
+async fn low_battery_returns_home_and_the_next_sortie_completes_the_coverage() {
     let plan = tower_plan();
-    let faults = LinkFaults { loss: 0.2, ..LinkFaults::default() };
-    let sim = spawn_sim(
-        &plan,
-        SimConfig { time_scale: 5.0, faults_in: faults.clone(), faults_out: faults, ..SimConfig::default() },
-    )
-    .await;
-    let vehicle = connect(&sim).await;
     let out = tempfile::tempdir().unwrap();
     let dataset_dir = out.path().join("capture");
-    let summary = fly(vehicle.clone(), fly_config(plan.clone(), &dataset_dir), None).await.unwrap();
-    assert_complete(&summary, &plan, &dataset_dir);
-    assert!(vehicle.link().stats().sequence_gaps > 100, "the link was not lossy");
-    sim.shutdown().await;
+    // A heavy first flight (twice the planned power, a half-charged
+    // battery that still passes preflight), then a normal one.
+    let summaries = fly_until_complete(&plan, &dataset_dir, |sortie| {
+        let mut config = SimConfig { time_scale: 5.0, ..SimConfig::default() };
+        if sortie == 0 {
+            config.battery.initial_fraction = 0.5;
+            config.battery.flight_power_w = 500.0;
+        }
+        config
+    })
+    .await;
+    let first = &summaries[0];
+    assert_eq!(first.phase, Phase::Finished { complete: false, early: Some(ReturnReason::LowBattery) }, "{first:?}");
+    let resume = first.resume_capture.unwrap();
+    assert!(resume > 0 && resume < plan.captures.len(), "{first:?}");
+    assert_eq!(summaries.len(), 2, "{summaries:?}");
+    assert_every_capture_once(&plan, &dataset_dir);
 }

@@ -19,9 +19,12 @@ pub struct MatchTolerance {
     pub angle_deg: f64,
 }
 
-/// The tolerance for a plan: a third of the closest spacing between any two
-/// planned captures (so two neighbours can never both match), at most 1.5 m,
-/// and 20° of view direction.
+/// The tolerance for a plan: three quarters of the closest spacing between
+/// two planned captures that look the same way, within 0.5–1.5 m, and 20° of
+/// view direction. The nearest candidate wins, so neighbours never share a
+/// frame; the tolerance only turns away frames far from every plan pose.
+/// (A multicopter shoots once inside its acceptance radius, up to a quarter
+/// of the spacing, plus the mount offset: tighter would refuse good frames.)
 pub fn tolerance_for(captures: &[Capture]) -> MatchTolerance {
     let mut closest_m = f64::INFINITY;
     for (i, a) in captures.iter().enumerate() {
@@ -34,7 +37,7 @@ pub fn tolerance_for(captures: &[Capture]) -> MatchTolerance {
             }
         }
     }
-    MatchTolerance { distance_m: (closest_m / 3.0).min(1.5), angle_deg: 20.0 }
+    MatchTolerance { distance_m: (closest_m * 0.75).clamp(0.5, 1.5), angle_deg: 20.0 }
 }
 
 fn view_angle_deg(a: &Capture, b: &Capture) -> f64 {
@@ -61,6 +64,24 @@ pub fn match_capture<'a>(
         .map(|(i, _)| i)
 }
 
+/// The planned capture nearest the frame whatever the tolerance: its
+/// index, distance (m) and view angle (°) — what an unmatched frame is
+/// reported with.
+pub fn nearest<'a>(
+    candidates: impl IntoIterator<Item = &'a Capture>,
+    centre_enu_m: &Vector3<f64>,
+    forward_enu: &Vector3<f64>,
+) -> Option<(usize, f64, f64)> {
+    candidates
+        .into_iter()
+        .map(|c| {
+            let forward = c.world_from_camera().rotation * Vector3::z();
+            let angle_deg = forward.dot(forward_enu).clamp(-1.0, 1.0).acos().to_degrees();
+            (c.index, (Vector3::from(c.position_enu_m) - centre_enu_m).norm(), angle_deg)
+        })
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -73,10 +94,11 @@ mod tests {
     fn a_frame_matches_the_nearest_planned_capture_within_tolerance() {
         let plan = [capture(0, 0.0, 0.0), capture(1, 1.8, 0.0), capture(2, 3.6, 0.0)];
         let tolerance = tolerance_for(&plan);
-        assert!((tolerance.distance_m - 0.6).abs() < 1e-9);
+        assert!((tolerance.distance_m - 1.35).abs() < 1e-9);
         let north = Vector3::y();
         assert_eq!(match_capture(&plan, &Vector3::new(1.9, 0.1, 5.0), &north, tolerance), Some(1));
-        assert_eq!(match_capture(&plan, &Vector3::new(0.9, 0.0, 5.0), &north, tolerance), None);
+        assert_eq!(match_capture(&plan, &Vector3::new(0.8, 0.0, 5.0), &north, tolerance), Some(0));
+        assert_eq!(match_capture(&plan, &Vector3::new(1.9, 1.5, 5.0), &north, tolerance), None);
     }
 
     #[test]

@@ -27,7 +27,7 @@ use serde::Serialize;
 use crate::link::modes::FlightMode;
 
 /// Seconds after a ring ends that re-requested image reports may still arrive.
-pub const RESHOOT_GRACE_S: f64 = 3.0;
+pub const RESHOOT_GRACE_S: f64 = 1.5;
 /// Attempts to re-shoot one capture before it is given up.
 pub const RESHOOT_ATTEMPTS: u32 = 2;
 
@@ -382,21 +382,19 @@ impl FlightState {
             }
             Event::ReshootDone { capture_index } => self.on_reshoot_done(capture_index, &mut actions),
             Event::Mode(mode) => self.on_mode(mode, &mut actions),
-            Event::BatteryLow { remaining_pct } if self.phase.airborne() => {
-                if !matches!(self.phase, Phase::Returning { .. } | Phase::Landing) {
-                    self.go_home(ReturnReason::LowBattery, &mut actions);
-                    actions.push(report(
-                        "failsafe",
-                        format!("battery at {remaining_pct:.0} %: returning; the next sortie resumes the coverage"),
-                    ));
-                }
+            Event::BatteryLow { remaining_pct }
+                if self.phase.airborne() && !matches!(self.phase, Phase::Returning { .. } | Phase::Landing) =>
+            {
+                self.go_home(ReturnReason::LowBattery, &mut actions);
+                actions.push(report(
+                    "failsafe",
+                    format!("battery at {remaining_pct:.0} %: returning; the next sortie resumes the coverage"),
+                ));
             }
-            Event::LinkLost if self.phase.airborne() => {
-                if !matches!(self.phase, Phase::LinkLost { .. }) {
-                    let previous = Box::new(self.phase.clone());
-                    self.phase = Phase::LinkLost { previous };
-                    actions.push(report("link_lost", "autopilot heartbeat lost: capture bookkeeping on hold"));
-                }
+            Event::LinkLost if self.phase.airborne() && !matches!(self.phase, Phase::LinkLost { .. }) => {
+                let previous = Box::new(self.phase.clone());
+                self.phase = Phase::LinkLost { previous };
+                actions.push(report("link_lost", "autopilot heartbeat lost: capture bookkeeping on hold"));
             }
             Event::LinkRecovered => {
                 if let Phase::LinkLost { previous } = &self.phase {
@@ -404,12 +402,12 @@ impl FlightState {
                     actions.push(report("link_recovered", "autopilot heartbeat back"));
                 }
             }
-            Event::SafetyViolation(what) if self.phase.airborne() => {
-                if !matches!(self.phase, Phase::Returning { .. } | Phase::Landing) {
-                    actions.push(Action::Hold);
-                    actions.push(report("failsafe", format!("{what}: holding, then returning")));
-                    self.go_home(ReturnReason::Safety(what), &mut actions);
-                }
+            Event::SafetyViolation(what)
+                if self.phase.airborne() && !matches!(self.phase, Phase::Returning { .. } | Phase::Landing) =>
+            {
+                actions.push(Action::Hold);
+                actions.push(report("failsafe", format!("{what}: holding, then returning")));
+                self.go_home(ReturnReason::Safety(what), &mut actions);
             }
             Event::Landed if self.phase.airborne() => {
                 let early = match &self.phase {
@@ -487,7 +485,8 @@ impl FlightState {
                 self.reshoot_queue.extend(missing);
             }
         }
-        if !self.reshoot_queue.is_empty() && self.phase == Phase::Surveying {
+        // The last ring ends as the mission heads home: it is re-shot too.
+        if !self.reshoot_queue.is_empty() && matches!(self.phase, Phase::Surveying | Phase::Landing) {
             let resume_seq = self.current_seq;
             self.phase = Phase::Reshooting { resume_seq };
             actions.push(Action::Hold);
@@ -516,7 +515,7 @@ impl FlightState {
             return;
         }
         if let Phase::Reshooting { resume_seq } = self.phase {
-            self.phase = Phase::Surveying;
+            self.phase = if resume_seq + 1 >= self.plan.total_items { Phase::Landing } else { Phase::Surveying };
             actions.push(Action::ResumeMission { seq: resume_seq });
         }
     }
@@ -529,11 +528,12 @@ impl FlightState {
 
     fn on_mode(&mut self, mode: FlightMode, actions: &mut Vec<Action>) {
         let ours = match &self.phase {
-            Phase::Surveying | Phase::Landing => {
-                // The mission's own end: PX4 switches to AUTO.LAND / RTL for
-                // the last item, ArduPilot stays in AUTO.
-                let at_end = self.current_seq + 1 >= self.plan.total_items;
-                mode == FlightMode::Mission || (at_end && matches!(mode, FlightMode::Land | FlightMode::ReturnToLaunch))
+            Phase::Surveying => mode == FlightMode::Mission,
+            // The mission's own end: PX4 switches to AUTO.LAND or AUTO.RTL
+            // for the last item and to AUTO.LOITER once down and disarmed;
+            // ArduPilot stays in AUTO.
+            Phase::Landing => {
+                matches!(mode, FlightMode::Mission | FlightMode::Land | FlightMode::ReturnToLaunch | FlightMode::Hold)
             }
             // Hold while a command is in flight, Mission just after resuming.
             Phase::Reshooting { .. } | Phase::Paused { .. } => {
@@ -673,7 +673,7 @@ mod tests {
         s.step(Event::MissionProgress { current_seq: 7 }, 10.0);
         // The re-requested report for capture 1 lands a second later.
         s.step(Event::FrameStored { capture_index: 1 }, 11.0);
-        let actions = s.step(Event::Tick, 14.0);
+        let actions = s.step(Event::Tick, 10.0 + RESHOOT_GRACE_S);
         assert_eq!(kinds(&actions), vec!["ring_complete"]);
     }
 
@@ -683,7 +683,7 @@ mod tests {
         s.step(Event::FrameStored { capture_index: 0 }, 1.0);
         s.step(Event::FrameStored { capture_index: 2 }, 1.0);
         s.step(Event::MissionProgress { current_seq: 7 }, 10.0);
-        let actions = s.step(Event::Tick, 13.5);
+        let actions = s.step(Event::Tick, 10.0 + RESHOOT_GRACE_S);
         assert!(has(&actions, &Action::Hold));
         assert!(has(&actions, &Action::Reshoot { capture_index: 1 }));
         assert_eq!(s.phase, Phase::Reshooting { resume_seq: 7 });
@@ -749,10 +749,26 @@ mod tests {
         s.step(Event::MissionProgress { current_seq: 13 }, 60.0);
         assert_eq!(s.phase, Phase::Landing);
         assert!(s.step(Event::Mode(FlightMode::Land), 61.0).is_empty());
-        let actions = s.step(Event::Tick, 64.0);
+        let actions = s.step(Event::Tick, 60.0 + RESHOOT_GRACE_S);
         assert_eq!(kinds(&actions), vec!["ring_complete", "ring_complete"]);
         s.step(Event::Landed, 80.0);
         assert_eq!(s.phase, Phase::Finished { complete: true, early: None });
+    }
+
+    #[test]
+    fn the_last_ring_is_reshot_on_the_way_home_and_the_landing_resumes() {
+        let mut s = flying();
+        for c in [0, 1, 2, 3, 4] {
+            s.step(Event::FrameStored { capture_index: c }, 1.0);
+        }
+        s.step(Event::MissionProgress { current_seq: 13 }, 60.0);
+        assert_eq!(s.phase, Phase::Landing);
+        let actions = s.step(Event::Tick, 60.0 + RESHOOT_GRACE_S);
+        assert!(has(&actions, &Action::Reshoot { capture_index: 5 }));
+        s.step(Event::FrameStored { capture_index: 5 }, 70.0);
+        let actions = s.step(Event::ReshootDone { capture_index: 5 }, 70.0);
+        assert_eq!(actions, vec![Action::ResumeMission { seq: 13 }]);
+        assert_eq!(s.phase, Phase::Landing);
     }
 
     #[test]

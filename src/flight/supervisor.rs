@@ -30,7 +30,7 @@ use super::watch::Watcher;
 use crate::capture::dataset::{
     AddOutcome, CameraInfo, Dataset, DatasetHeader, FrameRecord, Intrinsics, PoseSource, VehicleIdentity,
 };
-use crate::capture::matching::{MatchTolerance, match_capture, tolerance_for};
+use crate::capture::matching::{MatchTolerance, match_capture, nearest, tolerance_for};
 use crate::capture::pose_sync::{self, GimbalAngles, Mount, PoseBuffer};
 use crate::geo::{Geodetic, LocalFrame};
 use crate::link::camera::{CaptureTrackerConfig, CapturedImage};
@@ -44,6 +44,9 @@ use crate::vehicle::{Vehicle, mission::list_to_wire};
 
 /// How often derived events are checked and telemetry published.
 const TICK: Duration = Duration::from_millis(100);
+/// Disagreement between the gimbal telemetry and the camera's own attitude
+/// report beyond which the camera's is taken, degrees.
+const MAX_GIMBAL_DISAGREEMENT_DEG: f64 = 2.0;
 /// Largest telemetry gap the pose is interpolated across, milliseconds.
 const MAX_POSE_GAP_MS: f64 = 250.0;
 /// File the supervisor keeps beside the dataset: which sortie is on the
@@ -454,10 +457,13 @@ impl ImageLog {
             let forward = tagged.enu_from_camera.rotation * Vector3::z();
             let Some(capture_index) = match_capture(&plan.captures, &centre, &forward, tolerance) else {
                 self.unmatched += 1;
+                let nearest = nearest(&plan.captures, &centre, &forward)
+                    .map(|(i, d, a)| format!(" (nearest: capture {i}, {d:.2} m and {a:.1}° away)"))
+                    .unwrap_or_default();
                 pending.push(Action::Report {
                     kind: "unplanned_image".into(),
                     message: format!(
-                        "image {} at ({:.2}, {:.2}, {:.2}) m matches no planned capture",
+                        "image {} at ({:.2}, {:.2}, {:.2}) m matches no planned capture{nearest}",
                         image.image_index, centre.x, centre.y, centre.z
                     ),
                 });
@@ -491,6 +497,15 @@ impl ImageLog {
                 sync_residual_deg: tagged.residual.map(|r| r.1),
                 reshot: matches!(state.phase, Phase::Reshooting { .. }),
             };
+            if let Some((m, deg)) = tagged.residual
+                && (m > 0.5 || deg > 2.0 * MAX_GIMBAL_DISAGREEMENT_DEG)
+            {
+                tracing::warn!(
+                    capture_index,
+                    image = image.image_index,
+                    "pose sync residual {m:.2} m, {deg:.1}° against the camera's own report"
+                );
+            }
             let outcome = tokio::task::block_in_place(|| dataset.add_frame(&path, record))?;
             if outcome == AddOutcome::Added {
                 pending.extend(state.step(Event::FrameStored { capture_index }, now_s));
@@ -529,12 +544,26 @@ fn tag(buffer: &PoseBuffer, image: &CapturedImage, commanded: GimbalAngles) -> T
                 nalgebra::Translation3::from(vehicle.position_enu_m),
                 pose.enu_from_camera.rotation,
             );
+            let residual = pose_sync::residual(&ours, &message);
+            // The gimbal reports at 10 Hz; a shot taken as it moves (a ring
+            // change) would get the old angle. The camera stamps its own
+            // attitude at exposure: past a few degrees, it is the better one.
+            let enu_from_camera = if residual.1 > MAX_GIMBAL_DISAGREEMENT_DEG {
+                tracing::info!(
+                    image = image.image_index,
+                    "gimbal telemetry {:.1}° off the camera's attitude at exposure: using the camera's",
+                    residual.1
+                );
+                nalgebra::Isometry3::from_parts(pose.enu_from_camera.translation, message_rotation)
+            } else {
+                pose.enu_from_camera
+            };
             Tagged {
-                enu_from_camera: pose.enu_from_camera,
+                enu_from_camera,
                 geodetic: pose.geodetic,
                 gimbal: pose.gimbal,
                 source: PoseSource::Telemetry,
-                residual: Some(pose_sync::residual(&ours, &message)),
+                residual: Some(residual),
             }
         }
         (Err(e), _) | (_, Err(e)) => {
@@ -621,6 +650,7 @@ impl Jobs {
 }
 
 async fn run_job(context: &JobContext, action: Action) -> Vec<Event> {
+    tracing::debug!(?action, "job");
     let vehicle = &context.vehicle;
     let mission = &context.mission;
     let config = &context.config;
@@ -696,8 +726,9 @@ async fn run_job(context: &JobContext, action: Action) -> Vec<Event> {
             Err(e) => refused("return to launch", &e),
         },
         Action::Reshoot { capture_index } => {
-            if let Err(e) = reshoot(context, capture_index).await {
-                tracing::warn!(capture_index, "re-shoot failed: {e}");
+            match reshoot(context, capture_index).await {
+                Ok(()) => tracing::info!(capture_index, "re-shot"),
+                Err(e) => tracing::warn!(capture_index, "re-shoot failed: {e}"),
             }
             vec![Event::ReshootDone { capture_index }]
         }
@@ -705,36 +736,64 @@ async fn run_job(context: &JobContext, action: Action) -> Vec<Event> {
     }
 }
 
-/// Flies back to a planned capture pose and shoots it.
+/// Flies back to a planned capture pose — around the structure when the
+/// straight line would break the standoff — and shoots it.
 async fn reshoot(context: &JobContext, capture_index: usize) -> Result<(), String> {
     let vehicle = &context.vehicle;
-    let capture = context.config.plan.captures.get(capture_index).ok_or("no such capture")?;
+    let plan = &context.config.plan;
+    let capture = plan.captures.get(capture_index).ok_or("no such capture")?;
     let target = Vector3::from(capture.position_enu_m);
-    let g = context.frame.geodetic_from_enu(&target);
-    vehicle.reposition(g.lat_deg, g.lon_deg, g.alt_amsl_m, Some(capture.yaw_deg)).await.map_err(|e| e.to_string())?;
-    vehicle.point_gimbal(capture.gimbal_pitch_deg, 0.0, false).await.map_err(|e| e.to_string())?;
-    let frame = context.frame.clone();
-    let yaw = capture.yaw_deg;
-    vehicle
-        .wait_until("the re-shoot pose", context.config.reshoot_timeout, move |t, _| {
-            let (Some(p), Some(a)) = (t.position, t.attitude) else { return false };
-            let here =
-                frame.enu_from_geodetic(&Geodetic { lat_deg: p.lat_deg, lon_deg: p.lon_deg, alt_amsl_m: p.alt_amsl_m });
-            let yaw_error = (a.yaw_deg - yaw + 540.0).rem_euclid(360.0) - 180.0;
-            (here - target).norm() < 0.3 && yaw_error.abs() < 3.0
+    let frame = &context.frame;
+    let here = vehicle
+        .telemetry()
+        .snapshot()
+        .position
+        .map(|p| {
+            frame.enu_from_geodetic(&Geodetic { lat_deg: p.lat_deg, lon_deg: p.lon_deg, alt_amsl_m: p.alt_amsl_m })
         })
-        .await
-        .map_err(|e| e.to_string())?;
+        .ok_or("no position")?;
+    let envelope = SafetyEnvelope::new(&plan.spec, &plan.solid, frame);
+    for via in envelope.route(&here, &target) {
+        fly_to(context, via, None, 0.5).await?;
+    }
+    vehicle.point_gimbal(capture.gimbal_pitch_deg, 0.0, false).await.map_err(|e| e.to_string())?;
+    fly_to(context, target, Some(capture.yaw_deg), 0.3).await?;
     // Let the gimbal and the vehicle settle before the shot.
     tokio::time::sleep(Duration::from_millis(500)).await;
     let mut count = context.camera.image_count();
     let before = *count.borrow();
     vehicle.capture(&context.camera).await.map_err(|e| e.to_string())?;
-    tokio::time::timeout(Duration::from_secs(10), count.wait_for(|n| *n > before))
+    let shot = tokio::time::timeout(Duration::from_secs(10), count.wait_for(|n| *n > before))
         .await
-        .map_err(|_| "no image report within 10 s".to_string())?
-        .map_err(|e| e.to_string())?;
-    Ok(())
+        .map_err(|_| "no image report within 10 s".to_string())
+        .and_then(|r| r.map(|_| ()).map_err(|e| e.to_string()));
+    // Back where the mission was left, around the structure again: the
+    // autopilot resumes with a straight line to its current item, which
+    // from here could cross the structure.
+    for via in envelope.route(&target, &here) {
+        fly_to(context, via, None, 0.5).await?;
+    }
+    fly_to(context, here, None, 0.5).await?;
+    shot
+}
+
+/// Repositions to `target` (local ENU) and waits until within `radius_m`
+/// (and 3° of `yaw_deg` when given).
+async fn fly_to(context: &JobContext, target: Vector3<f64>, yaw_deg: Option<f64>, radius_m: f64) -> Result<(), String> {
+    let frame = context.frame.clone();
+    let g = frame.geodetic_from_enu(&target);
+    context.vehicle.reposition(g.lat_deg, g.lon_deg, g.alt_amsl_m, yaw_deg).await.map_err(|e| e.to_string())?;
+    context
+        .vehicle
+        .wait_until("the re-shoot pose", context.config.reshoot_timeout, move |t, _| {
+            let (Some(p), Some(a)) = (t.position, t.attitude) else { return false };
+            let here =
+                frame.enu_from_geodetic(&Geodetic { lat_deg: p.lat_deg, lon_deg: p.lon_deg, alt_amsl_m: p.alt_amsl_m });
+            let yaw_ok = yaw_deg.is_none_or(|y| ((a.yaw_deg - y + 540.0).rem_euclid(360.0) - 180.0).abs() < 3.0);
+            (here - target).norm() < radius_m && yaw_ok
+        })
+        .await
+        .map_err(|e| e.to_string())
 }
 
 /// Whether `dir` holds a dataset a `--resume` can continue.

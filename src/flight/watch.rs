@@ -19,7 +19,9 @@ use crate::vehicle::telemetry::TelemetryState;
 /// Safety margins before telemetry counts as a violation (GNSS noise and
 /// tracking error must not trip them).
 const FENCE_MARGIN_M: f64 = 1.0;
-const STANDOFF_MARGIN_M: f64 = 0.5;
+// The planner keeps every leg at the standoff; the vehicle's tracking
+// (jerk-limited turns into a ring) was seen to cut 0.7 m inside it.
+const STANDOFF_MARGIN_M: f64 = 1.0;
 const ALTITUDE_MARGIN_M: f64 = 2.0;
 /// Battery above the computed return level that triggers the return, percent.
 const BATTERY_MARGIN_PCT: f64 = 3.0;
@@ -97,7 +99,7 @@ impl Watcher {
                 }
             }
             if p.relative_alt_m > 1.0 && !self.violation {
-                let standoff_m = plan.solid.distance_m(&enu);
+                let standoff_m = envelope.keepout().distance_m(&enu);
                 // Outside only when the point a margin closer to the origin is outside too.
                 let here = Vector2::new(enu.x, enu.y);
                 let inward = here * (1.0 - FENCE_MARGIN_M / here.norm().max(FENCE_MARGIN_M));
@@ -105,7 +107,10 @@ impl Watcher {
                 let what = if !fence_ok {
                     Some(format!("outside the geofence at ({:.1}, {:.1}) m", enu.x, enu.y))
                 } else if standoff_m < spec.min_standoff_m - STANDOFF_MARGIN_M {
-                    Some(format!("{standoff_m:.2} m from the structure (minimum {:.1} m)", spec.min_standoff_m))
+                    Some(format!(
+                        "{standoff_m:.2} m from the structure at ({:.1}, {:.1}, {:.1}) m (minimum {:.1} m)",
+                        enu.x, enu.y, enu.z, spec.min_standoff_m
+                    ))
                 } else if p.relative_alt_m > spec.max_altitude_agl_m + ALTITUDE_MARGIN_M {
                     Some(format!("{:.1} m above home (ceiling {:.1} m)", p.relative_alt_m, spec.max_altitude_agl_m))
                 } else {
