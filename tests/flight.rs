@@ -210,3 +210,56 @@ async fn low_battery_returns_home_and_the_next_sortie_completes_the_coverage() {
     assert_eq!(summaries.len(), 2, "{summaries:?}");
     assert_every_capture_once(&plan, &dataset_dir);
 }
+
+/// Frames the journal holds so far (complete lines only).
+fn journal_frames(dir: &Path) -> usize {
+    std::fs::read_to_string(dir.join("journal.jsonl"))
+        .map(|text| text.lines().filter(|l| l.starts_with(r#"{"type":"frame""#)).count())
+        .unwrap_or(0)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_agent_killed_mid_flight_and_restarted_with_resume_loses_and_repeats_no_frame() {
+    let plan = tower_plan();
+    let sim = spawn_sim(&plan, SimConfig { time_scale: 3.0, ..SimConfig::default() }).await;
+    let out = tempfile::tempdir().unwrap();
+    let dataset_dir = out.path().join("capture");
+    let spec = repo().join("missions/sim-tower.toml");
+    let connect = format!("udpout:{}", sim.local_addr);
+    let args = {
+        let (spec, connect, dataset_dir) = (spec.clone(), connect.clone(), dataset_dir.clone());
+        move |resume: bool| {
+            let mut command = std::process::Command::new(env!("CARGO_BIN_EXE_twinspect"));
+            command
+                .arg("--quiet")
+                .arg("fly")
+                .arg(&spec)
+                .args(["--connect", &connect, "--role", "companion", "--apply-params", "--out"])
+                .arg(&dataset_dir)
+                .stdout(std::process::Stdio::null());
+            if resume {
+                command.arg("--resume");
+            }
+            command
+        }
+    };
+    let mut first = args(false).spawn().unwrap();
+    let started = std::time::Instant::now();
+    while journal_frames(&dataset_dir) < 40 {
+        assert!(started.elapsed() < Duration::from_secs(300), "the first agent stored too few frames");
+        assert!(first.try_wait().unwrap().is_none(), "the first agent ended by itself");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    // SIGKILL: no chance to flush or close anything.
+    first.kill().unwrap();
+    first.wait().unwrap();
+    let killed_at = journal_frames(&dataset_dir);
+    // The vehicle flies on without its agent for a while.
+    tokio::time::sleep(Duration::from_secs(3)).await;
+    let mut second = args(true);
+    let status = tokio::task::spawn_blocking(move || second.status().unwrap()).await.unwrap();
+    assert_eq!(status.code(), Some(0), "the resumed agent did not complete the coverage");
+    assert!(killed_at >= 40 && killed_at < plan.captures.len(), "{killed_at}");
+    assert_every_capture_once(&plan, &dataset_dir);
+    sim.shutdown().await;
+}

@@ -83,6 +83,7 @@ fn px4_defaults() -> Vec<(&'static str, MavParamType, f64)> {
         ("MPC_Z_VEL_MAX_UP", F, 3.0),
         ("NAV_ACC_RAD", F, 10.0),
         ("NAV_DLL_ACT", I, 0.0),
+        ("NAV_MC_ALT_RAD", F, 0.8),
         ("RTL_CONE_ANG", I, 45.0),
         ("RTL_DESCEND_ALT", F, 30.0),
         ("RTL_RETURN_ALT", F, 60.0),

@@ -34,8 +34,6 @@ pub const AUTOPILOT_COMPONENT: u8 = 1;
 pub const CAMERA_COMPONENT: u8 = 100;
 /// Gravity, m/s².
 const G: f64 = 9.80665;
-/// Vertical acceptance of waypoints, metres (PX4's NAV_MC_ALT_RAD).
-const ALT_ACCEPTANCE_M: f64 = 0.8;
 
 /// A message to send, from one of the vehicle's components.
 #[derive(Debug, Clone)]
@@ -307,6 +305,16 @@ impl Vehicle {
         match self.flavour {
             Flavour::Px4 => self.param("NAV_ACC_RAD", 10.0),
             Flavour::Ardupilot => self.param("WPNAV_RADIUS", 200.0) / 100.0,
+        }
+    }
+
+    /// Vertical acceptance of waypoints: PX4's NAV_MC_ALT_RAD (0.8 m by
+    /// default); ArduCopter's waypoint radius is a distance in 3-D, so its
+    /// vertical part is the same radius.
+    fn vertical_acceptance_m(&self) -> f64 {
+        match self.flavour {
+            Flavour::Px4 => self.param("NAV_MC_ALT_RAD", 0.8),
+            Flavour::Ardupilot => self.acceptance_radius_m(),
         }
     }
 
@@ -855,7 +863,11 @@ impl Vehicle {
                 Phase::Travel => {
                     if horizontal <= acceptance
                         && vertical
-                            <= ALT_ACCEPTANCE_M.min(if item.command == MavCmd::MAV_CMD_NAV_TAKEOFF { 0.5 } else { 1.0 })
+                            <= self.vertical_acceptance_m().min(if item.command == MavCmd::MAV_CMD_NAV_TAKEOFF {
+                                0.5
+                            } else {
+                                1.0
+                            })
                     {
                         self.phase = Phase::Yaw;
                     } else {

@@ -203,7 +203,21 @@ pub async fn fly(
         frame: frame.clone(),
         config: config.clone(),
     };
-    let mut watcher = Watcher::new(vehicle.heartbeat().is_some_and(|h| h.armed));
+    let heartbeat = vehicle.heartbeat();
+    let mut watcher = Watcher::new(heartbeat.as_ref().is_some_and(|h| h.armed));
+    if matches!(state.phase, Phase::Surveying) {
+        // Joined in the air: the mode now is where we start from, not news.
+        let mode = heartbeat.as_ref().map(|h| h.mode);
+        watcher.assume_mode(mode);
+        if mode == Some(crate::link::modes::FlightMode::Hold) {
+            // The previous agent paused it (a re-shoot or an operator pause).
+            pending.push(Action::Report {
+                kind: "mission_resumed".into(),
+                message: "joined a mission left on hold: resuming it".into(),
+            });
+            pending.push(Action::ResumeMission { seq: state.current_seq });
+        }
+    }
     let mut images = ImageLog::default();
     let mut ticker = tokio::time::interval(TICK);
     let mut last_phase = String::new();
@@ -507,6 +521,16 @@ impl ImageLog {
                 );
             }
             let outcome = tokio::task::block_in_place(|| dataset.add_frame(&path, record))?;
+            if outcome == AddOutcome::Duplicate {
+                tracing::info!(
+                    capture_index,
+                    image = image.image_index,
+                    "image at ({:.2}, {:.2}, {:.2}) m is capture {capture_index} again: kept the first",
+                    centre.x,
+                    centre.y,
+                    centre.z
+                );
+            }
             if outcome == AddOutcome::Added {
                 pending.extend(state.step(Event::FrameStored { capture_index }, now_s));
                 pending.push(Action::Report {
@@ -710,6 +734,12 @@ async fn run_job(context: &JobContext, action: Action) -> Vec<Event> {
             Err(e) => refused("hold", &e),
         },
         Action::ResumeMission { seq } => {
+            // The autopilot flies straight to its current item: from where a
+            // pause or an interrupted re-shoot left the vehicle that line may
+            // cross the structure, so go around first.
+            if let Err(e) = approach_item(context, seq).await {
+                return refused("approach to the mission", &e);
+            }
             // A re-shoot moved the gimbal: set it back to what the mission
             // had commanded at this item before continuing.
             let pitch = mission.pitch_at_seq_deg(seq);
@@ -775,6 +805,30 @@ async fn reshoot(context: &JobContext, capture_index: usize) -> Result<(), Strin
     }
     fly_to(context, here, None, 0.5).await?;
     shot
+}
+
+/// Flies around the structure toward mission item `seq` (or the next item
+/// with a position) when the straight line there would break the standoff.
+async fn approach_item(context: &JobContext, seq: u16) -> Result<(), String> {
+    let plan = &context.config.plan;
+    let Some(item) = context.mission.items.iter().skip(usize::from(seq)).find(|i| i.has_position()) else {
+        return Ok(());
+    };
+    let frame = &context.frame;
+    let horizontal = frame.enu_from_geodetic(&Geodetic {
+        lat_deg: item.params[4],
+        lon_deg: item.params[5],
+        alt_amsl_m: plan.spec.origin.alt_amsl_m,
+    });
+    // Item altitudes are relative to home (the plan's launch point).
+    let target = Vector3::new(horizontal.x, horizontal.y, plan.home_enu_m[2] + item.params[6]);
+    let Some(p) = context.vehicle.telemetry().snapshot().position else { return Ok(()) };
+    let here = frame.enu_from_geodetic(&Geodetic { lat_deg: p.lat_deg, lon_deg: p.lon_deg, alt_amsl_m: p.alt_amsl_m });
+    let envelope = SafetyEnvelope::new(&plan.spec, &plan.solid, frame);
+    for via in envelope.route(&here, &target) {
+        fly_to(context, via, None, 0.5).await?;
+    }
+    Ok(())
 }
 
 /// Repositions to `target` (local ENU) and waits until within `radius_m`

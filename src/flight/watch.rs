@@ -42,6 +42,12 @@ impl Watcher {
         Watcher { mode: None, alive: true, airborne_seen: armed, battery_warned: false, violation: false }
     }
 
+    /// Takes `mode` as already known (a flight joined in the air), so only
+    /// a change from it is reported.
+    pub fn assume_mode(&mut self, mode: Option<FlightMode>) {
+        self.mode = mode;
+    }
+
     /// The events since the last call.
     pub fn events(
         &mut self,

@@ -347,13 +347,18 @@ fn read_request(target: Component, id: &ParamId) -> Option<MavMessage> {
 pub struct ParamRetry {
     /// Wait for the answer (default 1 s).
     pub timeout: Duration,
-    /// Resends after the first request (default 3).
+    /// Resends after the first request (default 6).
     pub retries: u32,
 }
 
 impl Default for ParamRetry {
+    /// Six resends: a round trip through 20 % loss each way fails 36 % of
+    /// the time, so three resends lost one request in 60 (0.36⁴ ≈ 1.7 %,
+    /// about one failed preflight in three when a baseline sets twenty
+    /// parameters); six lose one in 1 300 (0.36⁷ ≈ 0.08 %). A lossless link
+    /// never waits longer.
     fn default() -> Self {
-        ParamRetry { timeout: Duration::from_secs(1), retries: 3 }
+        ParamRetry { timeout: Duration::from_secs(1), retries: 6 }
     }
 }
 
@@ -366,7 +371,7 @@ pub struct ParamListConfig {
     pub list_retries: u32,
     /// Silence after the last value that ends the stream (default 1 s).
     pub quiet: Duration,
-    /// Re-reads of one missing index (default 3).
+    /// Re-reads of one missing index (default 6, as [`ParamRetry`]).
     pub read_retries: u32,
     /// Re-read requests sent at once (default 10).
     pub reads_per_batch: usize,
@@ -378,7 +383,7 @@ impl Default for ParamListConfig {
             first_value_timeout: Duration::from_secs(2),
             list_retries: 2,
             quiet: Duration::from_secs(1),
-            read_retries: 3,
+            read_retries: 6,
             reads_per_batch: 10,
         }
     }

@@ -603,6 +603,7 @@ const SAFETY_NAMES: &[&str] = &[
     "BAT_EMERGEN_THR",
     // Acceptance radius: how far from a waypoint an orbit may cut, toward the structure.
     "NAV_ACC_RAD",
+    "NAV_MC_ALT_RAD",
     "WPNAV_RADIUS",
 ];
 

@@ -108,6 +108,25 @@ impl MissionItem {
     }
 }
 
+/// Seconds to wait after a ring's last shot before the gimbal moves.
+pub const SETTLE_AFTER_SHOT_S: f64 = 1.0;
+
+/// An autopilot runs the items after a shot at once, and a camera exposes
+/// some tens of milliseconds after its trigger: a gimbal change straight
+/// after the last shot of a ring would move the camera during that shot.
+/// When the last item is a shot, this is the waypoint it was taken at again,
+/// with a hold time (param 1), so the next items wait.
+fn settle_after_shot(items: &[MissionItem]) -> Option<MissionItem> {
+    let last = items.last()?;
+    if !matches!(last.command, cmd::IMAGE_START_CAPTURE | cmd::DO_DIGICAM_CONTROL) {
+        return None;
+    }
+    let at = items.iter().rev().find(|i| i.command == cmd::NAV_WAYPOINT)?;
+    let mut settle = *at;
+    settle.params[0] = SETTLE_AFTER_SHOT_S;
+    Some(settle)
+}
+
 /// The mission items of one sortie for the plan's autopilot.
 pub fn mission_items(plan: &MissionPlan, sortie: &Sortie) -> Vec<MissionItem> {
     let frame = LocalFrame::new(plan.spec.origin);
@@ -137,6 +156,10 @@ pub fn mission_items(plan: &MissionPlan, sortie: &Sortie) -> Vec<MissionItem> {
                 EndAction::Rtl => MissionItem::mission(cmd::NAV_RETURN_TO_LAUNCH, [0.0; 7]),
             });
             continue;
+        }
+        let gimbal_changes = waypoint.gimbal_pitch_deg.is_some_and(|p| pitch_deg != Some(p));
+        if gimbal_changes && let Some(settle) = settle_after_shot(&items) {
+            items.push(settle);
         }
         if (waypoint.speed_m_s - speed_m_s).abs() > 1e-3 {
             speed_m_s = waypoint.speed_m_s;
@@ -278,6 +301,29 @@ mod tests {
         );
         // end_action = "rtl" in building.toml.
         assert_eq!(items.last().unwrap().command, cmd::NAV_RETURN_TO_LAUNCH);
+    }
+
+    #[test]
+    fn a_gimbal_change_after_a_shot_waits_at_the_shot_waypoint_first() {
+        let shot = |c: u16| c == cmd::IMAGE_START_CAPTURE || c == cmd::DO_DIGICAM_CONTROL;
+        let gimbal = |c: u16| c == cmd::DO_GIMBAL_MANAGER_PITCHYAW || c == cmd::DO_MOUNT_CONTROL;
+        let mut settles = 0;
+        for name in ["tower", "building"] {
+            let (_, items) = items_of(name);
+            for i in (0..items.len()).filter(|&i| gimbal(items[i].command)) {
+                // Before the gimbal item, past other do-items: a navigation item, never a shot.
+                let before = (0..i).rev().find(|&k| items[k].has_position() || shot(items[k].command)).unwrap();
+                assert!(items[before].has_position(), "{name}: gimbal item {i} straight after shot {before}");
+                if items[before].params[0] == SETTLE_AFTER_SHOT_S {
+                    settles += 1;
+                    // It repeats the waypoint of the shot just before it.
+                    assert!(shot(items[before - 1].command), "{name}: item {before}");
+                    let at = (0..before).rev().find(|&k| items[k].command == cmd::NAV_WAYPOINT).unwrap();
+                    assert_eq!(items[before].params[4..7], items[at].params[4..7], "{name}: item {before}");
+                }
+            }
+        }
+        assert!(settles > 0, "no ring change in the samples follows a shot");
     }
 
     #[test]
