@@ -2,7 +2,9 @@
 //! over real MAVLink sockets: a mission from `missions/` flown end to end,
 //! every planned capture stored and tagged, and the tags checked against
 //! the simulator's `truth.json`; a low battery returns the vehicle and the
-//! next sortie completes the coverage.
+//! next sortie completes the coverage; an agent killed with SIGKILL and
+//! restarted with `--resume` loses and repeats no frame; the same coverage
+//! through 20 % packet loss each way.
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -262,4 +264,23 @@ async fn an_agent_killed_mid_flight_and_restarted_with_resume_loses_and_repeats_
     assert!(killed_at >= 40 && killed_at < plan.captures.len(), "{killed_at}");
     assert_every_capture_once(&plan, &dataset_dir);
     sim.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn through_20_percent_packet_loss_each_way_every_capture_is_stored_once() {
+    let plan = tower_plan();
+    let out = tempfile::tempdir().unwrap();
+    let dataset_dir = out.path().join("capture");
+    let faults = twinspect_sim::faults::LinkFaults { loss: 0.2, ..Default::default() };
+    // Lost reports are re-requested, lost commands retried; should the
+    // re-shoots cost the battery, a second sortie finishes the coverage.
+    fly_until_complete(&plan, &dataset_dir, |sortie| SimConfig {
+        time_scale: 5.0,
+        seed: 7 + sortie as u64,
+        faults_in: faults.clone(),
+        faults_out: faults.clone(),
+        ..SimConfig::default()
+    })
+    .await;
+    assert_every_capture_once(&plan, &dataset_dir);
 }

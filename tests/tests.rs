@@ -10,7 +10,8 @@
 //!   round-trips, stays in its documented ranges and fits every mission.
 //! * [`flight`] — the onboard agent against the simulator: a mission flown
 //!   end to end, every capture stored and tagged, tags against the truth;
-//!   low battery, return and the next sortie.
+//!   low battery, return and the next sortie; SIGKILL and `--resume`; 20 %
+//!   packet loss.
 //! * [`ground_station`] — `upload`, `download`, `params check|apply`,
 //!   `status` and `record` through the binary against the simulator.
 //! * [`link`] — the live MAVLink link against the simulated vehicle:

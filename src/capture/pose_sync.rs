@@ -22,8 +22,9 @@ use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 
 use crate::geo::{Geodetic, LocalFrame, world_from_camera_rotation};
 
-/// How much history is kept, vehicle milliseconds.
-const HISTORY_MS: f64 = 30_000.0;
+/// How much history is kept, vehicle milliseconds: a report re-requested
+/// through a lossy link can arrive a minute after its exposure.
+const HISTORY_MS: f64 = 120_000.0;
 
 /// Why no pose could be given for an instant.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
