@@ -4,23 +4,30 @@
 //! the simulator's `truth.json`; a low battery returns the vehicle and the
 //! next sortie completes the coverage; an agent killed with SIGKILL and
 //! restarted with `--resume` loses and repeats no frame; the same coverage
-//! through 20 % packet loss each way.
+//! through 20 % packet loss each way; a recorded `.tlog` replays through the
+//! state machine to the same end every time.
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Duration;
 
 use nalgebra::Vector3;
+use std::collections::BTreeSet;
 use twinspect::capture::dataset::Dataset;
 use twinspect::capture::pose_sync::Mount;
-use twinspect::flight::state::{Phase, ReturnReason};
+
+use twinspect::flight::sortie::next_sortie;
+use twinspect::flight::state::{Action, Event, FlightState, Phase, ReturnReason};
 use twinspect::flight::supervisor::{FlightSummary, FlyConfig, fly};
+use twinspect::flight::watch::Watcher;
 use twinspect::link::heartbeat::Identity;
 use twinspect::link::param_file::ParamFile;
 use twinspect::link::transport::Address;
 use twinspect::link::{Link, LinkConfig};
+use twinspect::mission::path::SafetyEnvelope;
 use twinspect::mission::planner::{self, MissionPlan};
 use twinspect::mission::spec::MissionSpec;
+use twinspect::vehicle::telemetry::TelemetryState;
 use twinspect::vehicle::{Vehicle, VehicleConfig};
 use twinspect_sim::config::SimConfig;
 use twinspect_sim::runner::{SimHandle, SimVehicle};
@@ -283,4 +290,98 @@ async fn through_20_percent_packet_loss_each_way_every_capture_is_stored_once() 
     })
     .await;
     assert_every_capture_once(&plan, &dataset_dir);
+}
+
+/// Replays a recording through the agent's pure parts — telemetry,
+/// heartbeat monitor, event watcher, state machine, frame matching on the
+/// camera's own reports — at the recording's own times; returns the
+/// actions in order and the final state.
+fn replay(recording: &twinspect::link::tlog::Recording, plan: &MissionPlan) -> (Vec<Action>, FlightState) {
+    use twinspect::capture::matching::{match_capture, tolerance_for};
+    use twinspect::capture::pose_sync::enu_from_camera_of_message_q;
+    use twinspect::link::Component;
+    use twinspect::link::camera::CapturedImage;
+    use twinspect::link::heartbeat::{HeartbeatConfig, HeartbeatMonitor};
+
+    let frame = plan.frame();
+    let home = frame.geodetic_from_enu(&Vector3::from(plan.home_enu_m));
+    let mission = next_sortie(plan, &BTreeSet::new(), home).unwrap().unwrap();
+    let envelope = SafetyEnvelope::new(&plan.spec, &plan.solid, &frame);
+    let tolerance = tolerance_for(&plan.captures);
+    let (mut state, mut actions) = FlightState::new(mission.plan.clone(), BTreeSet::new());
+    // Preflight, upload and arming happened as the recording shows; the
+    // start is when the vehicle first reports mission mode.
+    for event in [Event::PreflightPassed, Event::Uploaded, Event::Armed] {
+        actions.extend(state.step(event, 0.0));
+    }
+    let mut started = false;
+    let mut telemetry = TelemetryState::default();
+    let mut monitor = HeartbeatMonitor::new(HeartbeatConfig::default());
+    let mut watcher = Watcher::new(false);
+    let epoch = std::time::Instant::now();
+    let first_us = recording.records.first().unwrap().time_unix_us;
+    let mut next_tick_s = 0.0;
+    for record in &recording.records {
+        // Only what the vehicle (1/1) and its camera (1/100) sent.
+        let (Some(message), 1, 1 | 100) = (&record.message, record.system_id, record.component_id) else {
+            continue;
+        };
+        let now_s = (record.time_unix_us - first_us) as f64 * 1e-6;
+        let now = epoch + Duration::from_secs_f64(now_s);
+        monitor.on_message(Component::new(record.system_id, record.component_id), message, now);
+        telemetry.apply(message);
+        if let mavlink::dialects::ardupilotmega::MavMessage::CAMERA_IMAGE_CAPTURED(m) = message {
+            let image = CapturedImage::from_message(m);
+            let centre = frame.enu_from_geodetic(&twinspect::geo::Geodetic {
+                lat_deg: image.lat_deg,
+                lon_deg: image.lon_deg,
+                alt_amsl_m: image.alt_amsl_m,
+            });
+            let forward = enu_from_camera_of_message_q(image.attitude_q_wxyz) * Vector3::z();
+            if image.captured
+                && let Some(capture_index) = match_capture(&plan.captures, &centre, &forward, tolerance)
+                && !state.stored.contains(&capture_index)
+            {
+                actions.extend(state.step(Event::FrameStored { capture_index }, now_s));
+            }
+        }
+        let Some(autopilot) = monitor.primary() else { continue };
+        if !started {
+            if autopilot.mode != twinspect::link::modes::FlightMode::Mission {
+                continue;
+            }
+            started = true;
+            next_tick_s = now_s;
+            actions.extend(state.step(Event::MissionStarted, now_s));
+        }
+        while now_s >= next_tick_s {
+            monitor.on_tick(now);
+            for event in watcher.events(&telemetry, monitor.primary(), &state, plan, &envelope, &frame) {
+                actions.extend(state.step(event, next_tick_s));
+            }
+            actions.extend(state.step(Event::Tick, next_tick_s));
+            next_tick_s += 0.1;
+        }
+    }
+    (actions, state)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_recorded_flight_replays_through_the_state_machine_to_the_same_end_every_time() {
+    let plan = tower_plan();
+    let out = tempfile::tempdir().unwrap();
+    let tlog = out.path().join("flight.tlog");
+    let sim = spawn_sim(&plan, SimConfig { time_scale: 5.0, tlog: Some(tlog.clone()), ..SimConfig::default() }).await;
+    let vehicle = connect(&sim).await;
+    let summary = fly(vehicle, fly_config(plan.clone(), &out.path().join("capture")), None).await.unwrap();
+    sim.shutdown().await;
+    assert!(matches!(summary.phase, Phase::Finished { complete: true, .. }), "{summary:?}");
+    let recording = twinspect::link::tlog::read(&tlog).unwrap();
+    let (actions, state) = replay(&recording, &plan);
+    assert_eq!(state.phase, Phase::Finished { complete: true, early: None }, "{actions:?}");
+    assert_eq!(state.stored.len(), plan.captures.len());
+    // Deterministic: the same recording gives the same decisions.
+    let (again, _) = replay(&recording, &plan);
+    assert_eq!(actions, again);
+    assert!(actions.iter().any(|a| matches!(a, Action::Report { kind, .. } if kind == "ring_complete")));
 }

@@ -988,7 +988,8 @@ mod tests {
         let never = |_: u64, m: &MavMessage| matches!(m, MavMessage::PARAM_VALUE(v) if v.param_index == 13);
         let (result, _, sent) = run(&mut list, &mut vehicle, never);
         assert_eq!(result, Err(ParamError::Incomplete { count: 20, missing: vec![13] }));
-        assert_eq!(sent, 1 + 3);
+        // The list request, then each re-read of the missing index.
+        assert_eq!(sent, 1 + ParamListConfig::default().read_retries as usize);
     }
 
     #[test]
@@ -1046,9 +1047,10 @@ mod tests {
         let mut read = ParamRead::new(VEHICLE, id.clone(), ParamEncoding::Bytewise, ParamRetry::default()).unwrap();
         let (result, _, sent) = run(&mut read, &mut vehicle, |_, _| true);
         let error = result.unwrap_err();
-        assert_eq!(error, ParamError::Timeout { param: id, attempts: 4 });
+        let attempts = 1 + ParamRetry::default().retries;
+        assert_eq!(error, ParamError::Timeout { param: id, attempts });
         assert!(error.to_string().contains("INT_2"));
-        assert_eq!(sent, 4);
+        assert_eq!(sent, attempts as usize);
         assert!(matches!(
             ParamRead::new(VEHICLE, ParamId::Index(40_000), ParamEncoding::Bytewise, ParamRetry::default()),
             Err(ParamError::BadIndex { index: 40_000 })
