@@ -374,6 +374,9 @@ async fn a_recorded_flight_replays_through_the_state_machine_to_the_same_end_eve
     let sim = spawn_sim(&plan, SimConfig { time_scale: 5.0, tlog: Some(tlog.clone()), ..SimConfig::default() }).await;
     let vehicle = connect(&sim).await;
     let summary = fly(vehicle, fly_config(plan.clone(), &out.path().join("capture")), None).await.unwrap();
+    // Two more heartbeats into the recording: the disarmed one the agent
+    // ended on may be the last record, still in the recorder's buffer.
+    tokio::time::sleep(Duration::from_secs(2)).await;
     sim.shutdown().await;
     assert!(matches!(summary.phase, Phase::Finished { complete: true, .. }), "{summary:?}");
     let recording = twinspect::link::tlog::read(&tlog).unwrap();
