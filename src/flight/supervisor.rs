@@ -221,6 +221,8 @@ pub async fn fly(
     let mut images = ImageLog::default();
     let mut ticker = tokio::time::interval(TICK);
     let mut last_phase = String::new();
+    // The operator command being answered (its ack carries the nonce).
+    let mut last_nonce: Option<String> = None;
 
     loop {
         // Actions first: the machine's answer to the last event.
@@ -233,7 +235,7 @@ pub async fn fly(
                     }
                 }
                 Action::Acknowledge { accepted, reason } => {
-                    if let Some((m, nonce)) = mqtt.as_ref().zip(images.last_nonce.take()) {
+                    if let Some((m, nonce)) = mqtt.as_ref().zip(last_nonce.take()) {
                         m.ack_command(&nonce, accepted, &reason);
                     }
                 }
@@ -273,7 +275,7 @@ pub async fn fly(
                 Err(tokio::sync::broadcast::error::RecvError::Closed) => return Err(FlyError::Other("the link closed".into())),
             },
             Some(command) = async { match commands.as_mut() { Some(c) => c.recv().await, None => std::future::pending().await } } => {
-                images.last_nonce = Some(command.nonce.clone());
+                last_nonce = Some(command.nonce.clone());
                 let operator = match command.command {
                     OperatorCommand::Pause => Some(Operator::Pause),
                     OperatorCommand::Resume => Some(Operator::Resume),
@@ -300,8 +302,7 @@ pub async fn fly(
         }
     }
     jobs.cancel();
-    let manifest_state = dataset.close(now_utc_us())?;
-    drop(manifest_state);
+    dataset.close(now_utc_us())?;
     let summary = FlightSummary {
         phase: state.phase.clone(),
         sortie: Some(mission.sortie.index),
@@ -326,7 +327,7 @@ fn publish_result(mqtt: &Option<Mqtt>, summary: &FlightSummary, dataset: &Datase
 }
 
 fn open_dataset(vehicle: &Vehicle, config: &FlyConfig) -> Result<Dataset, FlyError> {
-    if config.resume && config.out_dir.join("journal.jsonl").exists() {
+    if config.resume && has_dataset(&config.out_dir) {
         return Ok(Dataset::resume(&config.out_dir, Some(&config.plan_sha256))?);
     }
     let spec = &config.plan.spec;
@@ -430,7 +431,6 @@ struct ImageLog {
     handled: BTreeSet<i32>,
     unmatched: usize,
     fallback: usize,
-    last_nonce: Option<String>,
 }
 
 impl ImageLog {
@@ -774,14 +774,8 @@ async fn reshoot(context: &JobContext, capture_index: usize) -> Result<(), Strin
     let capture = plan.captures.get(capture_index).ok_or("no such capture")?;
     let target = Vector3::from(capture.position_enu_m);
     let frame = &context.frame;
-    let here = vehicle
-        .telemetry()
-        .snapshot()
-        .position
-        .map(|p| {
-            frame.enu_from_geodetic(&Geodetic { lat_deg: p.lat_deg, lon_deg: p.lon_deg, alt_amsl_m: p.alt_amsl_m })
-        })
-        .ok_or("no position")?;
+    let here =
+        vehicle.telemetry().snapshot().position.map(|p| frame.enu_from_geodetic(&p.geodetic())).ok_or("no position")?;
     let envelope = SafetyEnvelope::new(&plan.spec, &plan.solid, frame);
     for via in envelope.route(&here, &target) {
         fly_to(context, via, None, 0.5).await?;
@@ -823,7 +817,7 @@ async fn approach_item(context: &JobContext, seq: u16) -> Result<(), String> {
     // Item altitudes are relative to home (the plan's launch point).
     let target = Vector3::new(horizontal.x, horizontal.y, plan.home_enu_m[2] + item.params[6]);
     let Some(p) = context.vehicle.telemetry().snapshot().position else { return Ok(()) };
-    let here = frame.enu_from_geodetic(&Geodetic { lat_deg: p.lat_deg, lon_deg: p.lon_deg, alt_amsl_m: p.alt_amsl_m });
+    let here = frame.enu_from_geodetic(&p.geodetic());
     let envelope = SafetyEnvelope::new(&plan.spec, &plan.solid, frame);
     for via in envelope.route(&here, &target) {
         fly_to(context, via, None, 0.5).await?;
@@ -841,8 +835,7 @@ async fn fly_to(context: &JobContext, target: Vector3<f64>, yaw_deg: Option<f64>
         .vehicle
         .wait_until("the re-shoot pose", context.config.reshoot_timeout, move |t, _| {
             let (Some(p), Some(a)) = (t.position, t.attitude) else { return false };
-            let here =
-                frame.enu_from_geodetic(&Geodetic { lat_deg: p.lat_deg, lon_deg: p.lon_deg, alt_amsl_m: p.alt_amsl_m });
+            let here = frame.enu_from_geodetic(&p.geodetic());
             let yaw_ok = yaw_deg.is_none_or(|y| ((a.yaw_deg - y + 540.0).rem_euclid(360.0) - 180.0).abs() < 3.0);
             (here - target).norm() < radius_m && yaw_ok
         })
@@ -852,5 +845,5 @@ async fn fly_to(context: &JobContext, target: Vector3<f64>, yaw_deg: Option<f64>
 
 /// Whether `dir` holds a dataset a `--resume` can continue.
 pub fn has_dataset(dir: &Path) -> bool {
-    dir.join("journal.jsonl").exists()
+    dir.join(crate::capture::dataset::JOURNAL_FILE).exists()
 }

@@ -9,7 +9,7 @@
 use nalgebra::{Vector2, Vector3};
 
 use super::state::{Event, FlightState};
-use crate::geo::{Geodetic, LocalFrame};
+use crate::geo::LocalFrame;
 use crate::link::heartbeat::AutopilotState;
 use crate::link::modes::FlightMode;
 use crate::mission::path::SafetyEnvelope;
@@ -88,8 +88,7 @@ impl Watcher {
         }
         let spec = &plan.spec;
         if let Some(p) = t.position {
-            let enu =
-                frame.enu_from_geodetic(&Geodetic { lat_deg: p.lat_deg, lon_deg: p.lon_deg, alt_amsl_m: p.alt_amsl_m });
+            let enu = frame.enu_from_geodetic(&p.geodetic());
             let home = Vector3::from(plan.home_enu_m);
             if let Some(b) = t.battery.and_then(|b| b.remaining_pct)
                 && !self.battery_warned

@@ -30,6 +30,13 @@ pub struct Position {
     pub time_boot_ms: u32,
 }
 
+impl Position {
+    /// The position as a geodetic point (AMSL altitude).
+    pub fn geodetic(&self) -> crate::geo::Geodetic {
+        crate::geo::Geodetic { lat_deg: self.lat_deg, lon_deg: self.lon_deg, alt_amsl_m: self.alt_amsl_m }
+    }
+}
+
 /// Velocity in NED (GLOBAL_POSITION_INT).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct VelocityNed {
