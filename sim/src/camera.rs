@@ -191,21 +191,40 @@ pub fn image_file_name(index: i32, format: &str) -> String {
     format!("IMG_{index:05}.{format}")
 }
 
-/// Writes an image in `format` (`jpg` or `png`) atomically.
-pub fn save_image(image: &image::RgbImage, path: &PathBuf, format: &str) -> Result<(), String> {
+/// Writes an image in `format` (`jpg` or `png`) atomically (a temporary
+/// `….tmp` renamed into place, as camera drivers do). A JPEG carries its
+/// exposure time in EXIF as a camera's does: `DateTimeOriginal`,
+/// `SubSecTimeOriginal` (milliseconds) and `OffsetTimeOriginal` "+00:00"
+/// (the simulated camera's clock is the simulator's UTC).
+pub fn save_image(image: &image::RgbImage, path: &PathBuf, format: &str, exposure_utc_us: u64) -> Result<(), String> {
     let temporary = path.with_extension(format!("{format}.tmp"));
     let encoded = match format {
-        "png" => image.save_with_format(&temporary, image::ImageFormat::Png),
-        _ => {
-            let file = std::fs::File::create(&temporary).map_err(|e| e.to_string())?;
-            let mut writer = std::io::BufWriter::new(file);
-            image::codecs::jpeg::JpegEncoder::new_with_quality(&mut writer, 92)
-                .encode_image(image)
-                .map_err(|e| image::ImageError::IoError(std::io::Error::other(e.to_string())))
-        }
+        "png" => image.save_with_format(&temporary, image::ImageFormat::Png).map_err(|e| e.to_string()),
+        _ => jpeg_with_exposure_time(image, exposure_utc_us)
+            .and_then(|bytes| std::fs::write(&temporary, bytes).map_err(|e| e.to_string())),
     };
     encoded.map_err(|e| format!("{}: {e}", temporary.display()))?;
     std::fs::rename(&temporary, path).map_err(|e| format!("{}: {e}", path.display()))
+}
+
+fn jpeg_with_exposure_time(image: &image::RgbImage, exposure_utc_us: u64) -> Result<Vec<u8>, String> {
+    use little_exif::exif_tag::ExifTag;
+    let mut bytes = Vec::new();
+    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut bytes, 92)
+        .encode_image(image)
+        .map_err(|e| e.to_string())?;
+    let time = i64::try_from(exposure_utc_us)
+        .ok()
+        .and_then(chrono::DateTime::from_timestamp_micros)
+        .ok_or_else(|| format!("exposure time {exposure_utc_us} µs is out of range"))?;
+    let mut metadata = little_exif::metadata::Metadata::new();
+    metadata.set_tag(ExifTag::Make("twinspect".to_string()));
+    metadata.set_tag(ExifTag::Model("twinspect-sim camera".to_string()));
+    metadata.set_tag(ExifTag::DateTimeOriginal(time.format("%Y:%m:%d %H:%M:%S").to_string()));
+    metadata.set_tag(ExifTag::SubSecTimeOriginal(format!("{:03}", time.timestamp_subsec_millis())));
+    metadata.set_tag(ExifTag::OffsetTimeOriginal("+00:00".to_string()));
+    metadata.write_to_vec(&mut bytes, little_exif::filetype::FileExtension::JPEG).map_err(|e| e.to_string())?;
+    Ok(bytes)
 }
 
 #[cfg(test)]
@@ -228,6 +247,29 @@ mod tests {
             battery_fraction: 1.0,
             mission_seq: 0,
         }
+    }
+
+    #[test]
+    fn a_saved_jpeg_carries_its_exposure_time_in_exif_to_the_millisecond() {
+        use little_exif::exif_tag::ExifTag;
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("IMG_00000.jpg");
+        // 2026-12-16 10:20:30.123456 UTC.
+        save_image(&image::RgbImage::new(8, 8), &path, "jpg", 1_797_416_430_123_456).unwrap();
+        let bytes = std::fs::read(&path).unwrap();
+        assert!(image::load_from_memory(&bytes).is_ok(), "the JPEG still decodes");
+        let metadata =
+            little_exif::metadata::Metadata::new_from_vec(&bytes, little_exif::filetype::FileExtension::JPEG).unwrap();
+        let text = |tag: ExifTag| match metadata.get_tag(&tag).next() {
+            Some(ExifTag::DateTimeOriginal(s) | ExifTag::SubSecTimeOriginal(s) | ExifTag::OffsetTimeOriginal(s)) => {
+                s.trim_end_matches('\0').to_string()
+            }
+            other => panic!("{other:?}"),
+        };
+        assert_eq!(text(ExifTag::DateTimeOriginal(String::new())), "2026:12:16 10:20:30");
+        assert_eq!(text(ExifTag::SubSecTimeOriginal(String::new())), "123");
+        assert_eq!(text(ExifTag::OffsetTimeOriginal(String::new())), "+00:00");
+        assert!(!dir.path().join("IMG_00000.jpg.tmp").exists());
     }
 
     #[test]

@@ -222,7 +222,7 @@ impl CameraComponent {
                     let scene_frame = self.scene_frame;
                     tokio::task::spawn_blocking(move || {
                         let image = scene.render(&intrinsics, &pose, supersampling);
-                        let frame = match camera::save_image(&image, &path, &format) {
+                        let frame = match camera::save_image(&image, &path, &format, time_utc_us) {
                             Ok(()) => {
                                 captured.capture_result = MavBool::MAV_BOOL_TRUE;
                                 captured.file_url = format!("file://{}", path.display()).as_str().into();
