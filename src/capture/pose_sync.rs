@@ -24,7 +24,7 @@ use crate::geo::{Geodetic, LocalFrame, world_from_camera_rotation};
 
 /// How much history is kept, vehicle milliseconds: a report re-requested
 /// through a lossy link can arrive a minute after its exposure.
-const HISTORY_MS: f64 = 120_000.0;
+pub const HISTORY_MS: f64 = 120_000.0;
 
 /// Why no pose could be given for an instant.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

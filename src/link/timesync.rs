@@ -267,6 +267,17 @@ impl TimeSync {
         u64::try_from(utc).ok()
     }
 
+    /// The vehicle's boot time, milliseconds, when its UTC read `utc_us`:
+    /// the inverse of [`Self::vehicle_boot_ms_to_utc_us`] (a camera that
+    /// stamps its files in UTC is placed on the vehicle's clock with it).
+    /// `None` before a SYSTEM_TIME, or outside the boot clock's range.
+    pub fn utc_us_to_vehicle_boot_ms(&self, utc_us: u64) -> Option<u32> {
+        let (at_utc_us, at_boot_ms) = self.utc_at_boot_ms?;
+        let delta_us = i128::from(utc_us) - i128::from(at_utc_us);
+        let boot_ms = i128::from(at_boot_ms) + delta_us.div_euclid(1_000);
+        u32::try_from(boot_ms).ok()
+    }
+
     /// UTC (microseconds since 1970) at our instant `at`, through both
     /// mappings; needs a TIMESYNC sample and a SYSTEM_TIME.
     pub fn local_to_utc_us(&self, at: Instant) -> Option<u64> {
@@ -397,6 +408,10 @@ mod tests {
         sync.on_message(VEHICLE, &MavMessage::SYSTEM_TIME(fix), t0, &mut out);
         assert_eq!(sync.vehicle_boot_ms_to_utc_us(61_500), Some(1_780_000_001_500_000));
         assert_eq!(sync.vehicle_boot_ms_to_utc_us(0), Some(1_779_999_940_000_000));
+        // And back: a UTC stamp onto the boot clock, before boot refused.
+        assert_eq!(sync.utc_us_to_vehicle_boot_ms(1_780_000_001_500_999), Some(61_500));
+        assert_eq!(sync.utc_us_to_vehicle_boot_ms(1_779_999_940_000_000), Some(0));
+        assert_eq!(sync.utc_us_to_vehicle_boot_ms(1_779_999_939_999_000), None);
         // Through TIMESYNC too: vehicle clock = local + 50 s, exact.
         sync.poll(t0, &mut out);
         let reply = TIMESYNC_DATA { tc1: 50_000_000_000, ts1: 0, target_system: 1, target_component: 1 };

@@ -88,4 +88,9 @@ impl VehicleClock {
     pub fn vehicle_boot_ms_to_utc_us(&self, time_boot_ms: u32) -> Option<u64> {
         self.sync.lock().ok()?.vehicle_boot_ms_to_utc_us(time_boot_ms)
     }
+
+    /// The vehicle's `time_boot_ms` when its UTC read `utc_us` (needs SYSTEM_TIME).
+    pub fn utc_us_to_vehicle_boot_ms(&self, utc_us: u64) -> Option<u32> {
+        self.sync.lock().ok()?.utc_us_to_vehicle_boot_ms(utc_us)
+    }
 }
