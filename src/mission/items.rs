@@ -127,6 +127,13 @@ fn settle_after_shot(items: &[MissionItem]) -> Option<MissionItem> {
     Some(settle)
 }
 
+/// The lowest takeoff PX4 accepts with the baseline's NAV_ACC_RAD (1 m),
+/// metres above home. Its mission feasibility check refuses a takeoff whose
+/// altitude minus 1 m is below the acceptance radius ("Takeoff altitude too
+/// low"), which would leave a small structure's plan unflyable; half a
+/// metre more keeps a slightly larger radius flyable too.
+pub const PX4_MIN_TAKEOFF_M: f64 = 2.5;
+
 /// The mission items of one sortie for the plan's autopilot.
 pub fn mission_items(plan: &MissionPlan, sortie: &Sortie) -> Vec<MissionItem> {
     let frame = LocalFrame::new(plan.spec.origin);
@@ -141,11 +148,23 @@ pub fn mission_items(plan: &MissionPlan, sortie: &Sortie) -> Vec<MissionItem> {
     let mut pitch_deg: Option<f64> = None;
     let waypoints = &sortie.waypoints;
     // The takeoff item flies the vertical climb at the launch point, so it
-    // stands for the first two waypoints.
+    // stands for the first two waypoints; on PX4, a climb lower than it
+    // accepts goes to its minimum and the top of the planned climb follows
+    // as a waypoint (down again, still over the launch point).
     let climb = waypoints.get(1).map(|w| w.position_enu_m[2] - home_z).unwrap_or(0.0);
     let home = frame.geodetic_from_enu(&waypoints[0].position());
-    items.push(MissionItem::positional(cmd::NAV_TAKEOFF, [0.0, 0.0, 0.0, unset], home.lat_deg, home.lon_deg, climb));
-    for waypoint in waypoints.iter().skip(2) {
+    let (takeoff_m, skipped) = match autopilot {
+        Autopilot::Px4 if climb < PX4_MIN_TAKEOFF_M => (PX4_MIN_TAKEOFF_M, 1),
+        _ => (climb, 2),
+    };
+    items.push(MissionItem::positional(
+        cmd::NAV_TAKEOFF,
+        [0.0, 0.0, 0.0, unset],
+        home.lat_deg,
+        home.lon_deg,
+        takeoff_m,
+    ));
+    for waypoint in waypoints.iter().skip(skipped) {
         let g = frame.geodetic_from_enu(&waypoint.position());
         let relative_alt_m = waypoint.position_enu_m[2] - home_z;
         if waypoint.kind == WaypointKind::Land {
@@ -186,8 +205,13 @@ pub fn mission_items(plan: &MissionPlan, sortie: &Sortie) -> Vec<MissionItem> {
             WaypointKind::Capture { capture_index } => Some(capture_index),
             _ => None,
         };
+        // PX4 counts a waypoint reached on entering its acceptance radius
+        // and shoots then, so a shot lands up to that far before its pose: a
+        // quarter of the spacing keeps it nearer its own capture than a
+        // neighbour's (a small structure's 0.35 m spacing needs ~9 cm; 5 cm
+        // is PX4's smallest NAV_ACC_RAD).
         let acceptance_m = match capture {
-            Some(i) => (plan.rings[plan.captures[i].ring_id].spacing_m / 4.0).clamp(0.3, 1.0),
+            Some(i) => (plan.rings[plan.captures[i].ring_id].spacing_m / 4.0).clamp(0.05, 1.0),
             None => 1.0,
         };
         match autopilot {
@@ -234,6 +258,48 @@ pub fn mission_items(plan: &MissionPlan, sortie: &Sortie) -> Vec<MissionItem> {
 mod tests {
     use super::*;
     use crate::mission::planner::{plan, tests::mission};
+
+    #[test]
+    fn a_capture_waypoint_accepts_within_a_quarter_of_its_spacing_so_an_early_shot_stays_nearest_its_own_capture() {
+        let spec = crate::mission::spec::MissionSpec::load(
+            &std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("missions/sim-chair.toml"),
+        )
+        .unwrap();
+        let plan = plan(&spec).unwrap();
+        let items = mission_items(&plan, &plan.sorties[0]);
+        let smallest_spacing_m = plan.rings.iter().map(|r| r.spacing_m).fold(f64::INFINITY, f64::min);
+        assert!(smallest_spacing_m < 1.2, "the chair's rings are tight: {smallest_spacing_m} m");
+        let mut shots = 0;
+        for pair in items.windows(2) {
+            if pair[1].command == cmd::IMAGE_START_CAPTURE {
+                let capture = pair[1].params[3] as usize - 1;
+                let spacing_m = plan.rings[plan.captures[capture].ring_id].spacing_m;
+                assert_eq!(pair[0].command, cmd::NAV_WAYPOINT);
+                assert!(pair[0].params[1] <= spacing_m / 4.0 + 1e-9, "{:?} for spacing {spacing_m} m", pair[0]);
+                shots += 1;
+            }
+        }
+        assert_eq!(shots, plan.sorties[0].capture_count);
+    }
+
+    #[test]
+    fn a_px4_takeoff_lower_than_px4_accepts_climbs_to_its_minimum_then_descends_over_the_launch_point() {
+        let spec = crate::mission::spec::MissionSpec::load(
+            &std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("missions/sim-chair.toml"),
+        )
+        .unwrap();
+        let plan = plan(&spec).unwrap();
+        let sortie = &plan.sorties[0];
+        let climb = sortie.waypoints[1].position_enu_m[2] - plan.home_enu_m[2];
+        assert!(climb < PX4_MIN_TAKEOFF_M, "the chair's first ring is low: {climb} m");
+        let items = mission_items(&plan, sortie);
+        assert_eq!(items[0].command, cmd::NAV_TAKEOFF);
+        assert_eq!(items[0].params[6], PX4_MIN_TAKEOFF_M);
+        assert_eq!(items[1].command, cmd::NAV_WAYPOINT);
+        assert!((items[1].params[6] - climb).abs() < 1e-9, "{:?}", items[1]);
+        assert!((items[1].params[4] - items[0].params[4]).abs() < 1e-9, "still over the launch point (0.1 mm)");
+        assert!((items[1].params[5] - items[0].params[5]).abs() < 1e-9, "still over the launch point (0.1 mm)");
+    }
 
     fn items_of(name: &str) -> (MissionPlan, Vec<MissionItem>) {
         let plan = plan(&mission(name)).unwrap();
