@@ -18,7 +18,7 @@ use sha2::{Digest, Sha256};
 
 use super::connect::{ConnectArgs, runtime};
 use crate::capture::pose_sync::Mount;
-use crate::flight::supervisor::{FlyConfig, fly};
+use crate::flight::supervisor::{CameraFolder, FlyConfig, fly};
 use crate::link::param_file::ParamFile;
 use crate::mission::planner;
 use crate::mission::spec::{Autopilot, MissionSpec};
@@ -68,6 +68,15 @@ pub struct FlyArgs {
     /// Camera centre in the body frame: forward,right,down metres.
     #[arg(long, value_name = "F,R,D", default_value = "0.1,0,0.05", value_parser = parse_offset)]
     mount_offset_frd_m: Vector3<f64>,
+    /// Take frames from this folder, where a companion-owned camera's driver
+    /// writes its JPEGs, instead of the MAVLink camera's reports (each file
+    /// timed by its EXIF DateTimeOriginal, else its file time).
+    #[arg(long, value_name = "DIR")]
+    camera_dir: Option<PathBuf>,
+    /// For images without an EXIF time: how long after exposure the driver
+    /// finishes the file, milliseconds.
+    #[arg(long, value_name = "MS", default_value_t = 0.0, requires = "camera_dir")]
+    camera_file_delay_ms: f64,
     /// Print the flight summary as JSON.
     #[arg(long)]
     json: bool,
@@ -125,6 +134,21 @@ pub fn run(args: &FlyArgs) -> anyhow::Result<i32> {
         mount: Mount { offset_frd_m: args.mount_offset_frd_m },
         preflight_wait: Duration::from_secs(30),
         reshoot_timeout: Duration::from_secs(60),
+        camera_folder: match &args.camera_dir {
+            None => None,
+            Some(dir) => {
+                if !(args.camera_file_delay_ms.is_finite() && (0.0..=60_000.0).contains(&args.camera_file_delay_ms)) {
+                    anyhow::bail!(
+                        "--camera-file-delay-ms {}: expected milliseconds between 0 and 60000",
+                        args.camera_file_delay_ms
+                    );
+                }
+                Some(CameraFolder {
+                    dir: dir.clone(),
+                    file_delay: Duration::from_secs_f64(args.camera_file_delay_ms / 1000.0),
+                })
+            }
+        },
     };
     let runtime = runtime()?;
     runtime.block_on(async {

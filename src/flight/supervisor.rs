@@ -9,6 +9,12 @@
 //! flown back to its pose…), except that a return-to-launch cancels
 //! whatever runs and goes first. Job results come back as events.
 //!
+//! Frames come from a MAVLink camera's CAMERA_IMAGE_CAPTURED reports, or
+//! from a folder a companion-owned camera's driver writes into
+//! ([`crate::capture::folder_camera`]), each file's exposure time put on the
+//! vehicle's clock through its SYSTEM_TIME; either way the pose is the
+//! telemetry's at exposure.
+//!
 //! MQTT never slows the loop: publishing is a channel send or a disk
 //! append (see [`crate::mqtt`]).
 
@@ -28,18 +34,21 @@ use super::sortie::{SortieMission, follow, next_sortie};
 use super::state::{Action, Event, FlightState, Operator, Phase};
 use super::watch::Watcher;
 use crate::capture::dataset::{
-    AddOutcome, CameraInfo, Dataset, DatasetHeader, FrameRecord, Intrinsics, PoseSource, VehicleIdentity,
+    AddOutcome, CameraInfo, Dataset, DatasetError, DatasetHeader, FrameRecord, Intrinsics, PoseSource, VehicleIdentity,
 };
+use crate::capture::folder_camera::FolderCamera;
 use crate::capture::matching::{MatchTolerance, match_capture, nearest, tolerance_for};
 use crate::capture::pose_sync::{self, GimbalAngles, Mount, PoseBuffer};
 use crate::geo::{Geodetic, LocalFrame};
 use crate::link::camera::{CaptureTrackerConfig, CapturedImage};
 use crate::link::param_file::ParamFile;
+use crate::link::timesync::TimeSyncConfig;
 use crate::mission::energy;
 use crate::mission::path::SafetyEnvelope;
 use crate::mission::planner::MissionPlan;
 use crate::mqtt::{Command, Mqtt, OperatorCommand};
 use crate::vehicle::camera::Camera;
+use crate::vehicle::clock::VehicleClock;
 use crate::vehicle::{Vehicle, mission::list_to_wire};
 
 /// How often derived events are checked and telemetry published.
@@ -80,6 +89,20 @@ pub struct FlyConfig {
     pub preflight_wait: Duration,
     /// How long a re-shoot may take to reach its pose.
     pub reshoot_timeout: Duration,
+    /// Take frames from this folder (a companion-owned camera) instead of
+    /// the MAVLink camera's reports; re-shoots still trigger through
+    /// `camera_component`.
+    pub camera_folder: Option<CameraFolder>,
+}
+
+/// A companion-owned camera: the folder its driver writes into.
+#[derive(Debug, Clone)]
+pub struct CameraFolder {
+    /// The folder.
+    pub dir: PathBuf,
+    /// How long after exposure the driver finishes a file (for images
+    /// without an EXIF time, which are timed by their file).
+    pub file_delay: Duration,
 }
 
 /// What a flight did.
@@ -190,6 +213,21 @@ pub async fn fly(
         None => FlightState::new(mission.plan.clone(), stored),
     };
     let camera = Arc::new(vehicle.camera(config.camera_component, CaptureTrackerConfig::default()));
+    let mut frames = match &config.camera_folder {
+        None => Frames::Mavlink,
+        Some(folder) => {
+            // Files from before this flight are an earlier flight's; after a
+            // restart, those still inside the pose history are this one's.
+            let since = if joined.is_some() {
+                std::time::SystemTime::now() - Duration::from_secs_f64(pose_sync::HISTORY_MS / 1000.0)
+            } else {
+                std::time::SystemTime::now()
+            };
+            let folder_camera = FolderCamera::open(&folder.dir, since, folder.file_delay)
+                .map_err(|e| FlyError::Other(e.to_string()))?;
+            Frames::Folder { camera: folder_camera, clock: vehicle.start_clock(TimeSyncConfig::default()) }
+        }
+    };
     let tolerance = tolerance_for(&plan.captures);
     let envelope = SafetyEnvelope::new(spec, &plan.solid, &frame);
     let mut buffer = PoseBuffer::new(frame.clone(), config.mount, MAX_POSE_GAP_MS);
@@ -200,6 +238,7 @@ pub async fn fly(
         vehicle: vehicle.clone(),
         mission: mission.clone(),
         camera: camera.clone(),
+        shots: frames.image_count(&camera),
         frame: frame.clone(),
         config: config.clone(),
     };
@@ -264,7 +303,7 @@ pub async fn fly(
             Some(events) = job_rx.recv() => {
                 jobs.finished(&context, &job_tx);
                 // A re-shoot's image may be in the log already: store it first.
-                images.store_new(&camera, &mut buffer, &mission, plan, tolerance, &mut dataset, &mut state, &mut pending, now_s).await?;
+                images.store_new(&camera, &mut frames, &mut buffer, &mission, plan, tolerance, &mut dataset, &mut state, &mut pending, now_s).await?;
                 for event in events {
                     pending.extend(state.step(event, now_s));
                 }
@@ -289,7 +328,7 @@ pub async fn fly(
                 }
             }
             _ = ticker.tick() => {
-                images.store_new(&camera, &mut buffer, &mission, plan, tolerance, &mut dataset, &mut state, &mut pending, now_s).await?;
+                images.store_new(&camera, &mut frames, &mut buffer, &mission, plan, tolerance, &mut dataset, &mut state, &mut pending, now_s).await?;
                 let telemetry = vehicle.telemetry().snapshot();
                 for event in watcher.events(&telemetry, vehicle.heartbeat().as_ref(), &state, plan, &envelope, &frame) {
                     pending.extend(state.step(event, now_s));
@@ -342,8 +381,14 @@ fn open_dataset(vehicle: &Vehicle, config: &FlyConfig) -> Result<Dataset, FlyErr
             autopilot: format!("{:?}", vehicle.firmware()),
         },
         camera: CameraInfo {
-            make: "MAVLink camera".to_string(),
-            model: format!("component {}", config.camera_component),
+            make: match &config.camera_folder {
+                None => "MAVLink camera".to_string(),
+                Some(_) => "companion camera".to_string(),
+            },
+            model: match &config.camera_folder {
+                None => format!("component {}", config.camera_component),
+                Some(folder) => format!("folder {}", folder.dir.display()),
+            },
             focal_length_mm: camera.focal_length_mm,
             intrinsics: Intrinsics {
                 fl_x: camera.fx_px(),
@@ -425,7 +470,108 @@ fn buffer_sample(buffer: &mut PoseBuffer, message: &MavMessage) {
     }
 }
 
-/// The camera reports already handled and what became of them.
+/// Where the frames come from.
+enum Frames {
+    /// A MAVLink camera's CAMERA_IMAGE_CAPTURED reports.
+    Mavlink,
+    /// A folder the companion's camera driver writes into; the vehicle's
+    /// clock places each file's exposure time on its boot clock.
+    Folder { camera: FolderCamera, clock: VehicleClock },
+}
+
+impl Frames {
+    /// Images taken so far, for a re-shoot to wait on.
+    fn image_count(&self, mavlink: &Camera) -> tokio::sync::watch::Receiver<usize> {
+        match self {
+            Frames::Mavlink => mavlink.image_count(),
+            Frames::Folder { camera, .. } => camera.image_count(),
+        }
+    }
+
+    /// The exposures not yet handed out, and problems to report.
+    async fn new_exposures(&mut self, mavlink: &Camera, handled: &BTreeSet<i32>) -> (Vec<Exposure>, Vec<String>) {
+        match self {
+            Frames::Mavlink => {
+                let tracker = mavlink.tracker();
+                let tracker = tracker.lock().await;
+                let exposures =
+                    tracker.images().filter(|i| !handled.contains(&i.image_index)).map(Exposure::from_report).collect();
+                (exposures, Vec::new())
+            }
+            Frames::Folder { camera, clock } => {
+                // Without the vehicle's UTC a file's time cannot be placed:
+                // leave the files in the folder until SYSTEM_TIME arrives.
+                if clock.vehicle_boot_ms_to_utc_us(0).is_none() {
+                    return (Vec::new(), Vec::new());
+                }
+                let (images, mut problems) = camera.poll();
+                let mut exposures = Vec::new();
+                for image in images {
+                    match clock.utc_us_to_vehicle_boot_ms(image.exposure_utc_us) {
+                        Some(time_boot_ms) => exposures.push(Exposure {
+                            image_index: image.image_index,
+                            captured: true,
+                            file: Ok(image.path),
+                            time_utc_us: image.exposure_utc_us,
+                            time_boot_ms,
+                            reported: None,
+                        }),
+                        None => problems.push(format!(
+                            "{}: exposure time {} µs UTC is before the vehicle booted",
+                            image.path.display(),
+                            image.exposure_utc_us
+                        )),
+                    }
+                }
+                (exposures, problems)
+            }
+        }
+    }
+}
+
+/// One exposure, whichever camera took it.
+struct Exposure {
+    image_index: i32,
+    captured: bool,
+    /// The image file, or why it cannot be read.
+    file: Result<PathBuf, String>,
+    /// UTC of the exposure (0 when unknown).
+    time_utc_us: u64,
+    /// The vehicle's boot time at exposure.
+    time_boot_ms: u32,
+    /// The pose the camera itself reported (a MAVLink camera does).
+    reported: Option<ReportedPose>,
+}
+
+struct ReportedPose {
+    geodetic: Geodetic,
+    attitude_q_wxyz: [f32; 4],
+}
+
+impl Exposure {
+    fn from_report(image: &CapturedImage) -> Exposure {
+        let file = match image.file_url.strip_prefix("file://") {
+            Some(path) => Ok(PathBuf::from(path)),
+            None => Err(format!(
+                "{:?} is not a file:// URL (MAVLink FTP and HTTP download are not implemented)",
+                image.file_url
+            )),
+        };
+        Exposure {
+            image_index: image.image_index,
+            captured: image.captured,
+            file,
+            time_utc_us: image.time_utc_us,
+            time_boot_ms: image.time_boot_ms,
+            reported: Some(ReportedPose {
+                geodetic: Geodetic { lat_deg: image.lat_deg, lon_deg: image.lon_deg, alt_amsl_m: image.alt_amsl_m },
+                attitude_q_wxyz: image.attitude_q_wxyz,
+            }),
+        }
+    }
+}
+
+/// The exposures already handled and what became of them.
 #[derive(Default)]
 struct ImageLog {
     handled: BTreeSet<i32>,
@@ -434,11 +580,12 @@ struct ImageLog {
 }
 
 impl ImageLog {
-    /// Tags and stores every new image report.
+    /// Tags and stores every new exposure.
     #[allow(clippy::too_many_arguments)]
     async fn store_new(
         &mut self,
         camera: &Camera,
+        frames: &mut Frames,
         buffer: &mut PoseBuffer,
         mission: &SortieMission,
         plan: &MissionPlan,
@@ -448,11 +595,10 @@ impl ImageLog {
         pending: &mut Vec<Action>,
         now_s: f64,
     ) -> Result<(), FlyError> {
-        let new: Vec<CapturedImage> = {
-            let tracker = camera.tracker();
-            let tracker = tracker.lock().await;
-            tracker.images().filter(|i| !self.handled.contains(&i.image_index)).cloned().collect()
-        };
+        let (new, problems) = frames.new_exposures(camera, &self.handled).await;
+        for message in problems {
+            pending.push(Action::Report { kind: "capture_unreadable".into(), message });
+        }
         for image in new {
             self.handled.insert(image.image_index);
             if !image.captured {
@@ -463,7 +609,16 @@ impl ImageLog {
                 continue;
             }
             let commanded = GimbalAngles { pitch_deg: mission.pitch_at_seq_deg(state.current_seq), yaw_deg: 0.0 };
-            let tagged = tag(buffer, &image, commanded);
+            let tagged = match tag(buffer, &image, commanded) {
+                Ok(t) => t,
+                Err(reason) => {
+                    pending.push(Action::Report {
+                        kind: "capture_untagged".into(),
+                        message: format!("image {}: {reason}; not stored", image.image_index),
+                    });
+                    continue;
+                }
+            };
             if tagged.source == PoseSource::CameraMessage {
                 self.fallback += 1;
             }
@@ -483,15 +638,15 @@ impl ImageLog {
                 });
                 continue;
             };
-            let Some(path) = image.file_url.strip_prefix("file://").map(PathBuf::from) else {
-                pending.push(Action::Report {
-                    kind: "capture_unreadable".into(),
-                    message: format!(
-                        "image {}: {:?} is not a file:// URL (MAVLink FTP and HTTP download are not implemented)",
-                        image.image_index, image.file_url
-                    ),
-                });
-                continue;
+            let path = match &image.file {
+                Ok(path) => path.clone(),
+                Err(reason) => {
+                    pending.push(Action::Report {
+                        kind: "capture_unreadable".into(),
+                        message: format!("image {}: {reason}", image.image_index),
+                    });
+                    continue;
+                }
             };
             let q = tagged.enu_from_camera.rotation;
             let record = FrameRecord {
@@ -520,7 +675,18 @@ impl ImageLog {
                     "pose sync residual {m:.2} m, {deg:.1}° against the camera's own report"
                 );
             }
-            let outcome = tokio::task::block_in_place(|| dataset.add_frame(&path, record))?;
+            let outcome = match tokio::task::block_in_place(|| dataset.add_frame(&path, record)) {
+                Ok(outcome) => outcome,
+                // A broken image file loses that frame, not the flight.
+                Err(e) if is_source_error(&e, &path) => {
+                    pending.push(Action::Report {
+                        kind: "capture_unreadable".into(),
+                        message: format!("image {}: {e}", image.image_index),
+                    });
+                    continue;
+                }
+                Err(e) => return Err(e.into()),
+            };
             if outcome == AddOutcome::Duplicate {
                 tracing::info!(
                     capture_index,
@@ -543,6 +709,16 @@ impl ImageLog {
     }
 }
 
+/// Whether `error` is about the camera's image at `source` (unreadable or
+/// not a JPEG) rather than the dataset itself.
+fn is_source_error(error: &DatasetError, source: &Path) -> bool {
+    match error {
+        DatasetError::Io { path, action, .. } => path == source && *action == "read",
+        DatasetError::Exif { path, .. } => path == source,
+        _ => false,
+    }
+}
+
 struct Tagged {
     enu_from_camera: nalgebra::Isometry3<f64>,
     geodetic: Geodetic,
@@ -551,18 +727,26 @@ struct Tagged {
     residual: Option<(f64, f64)>,
 }
 
-/// The camera pose of an image: from telemetry when the buffer covers its
-/// exposure, else from the camera message itself.
-fn tag(buffer: &PoseBuffer, image: &CapturedImage, commanded: GimbalAngles) -> Tagged {
+/// The camera pose of an exposure: from telemetry when the buffer covers
+/// it, else from the camera's own report when it made one.
+fn tag(buffer: &PoseBuffer, image: &Exposure, commanded: GimbalAngles) -> Result<Tagged, String> {
     let frame = buffer.frame();
-    let reported = Geodetic { lat_deg: image.lat_deg, lon_deg: image.lon_deg, alt_amsl_m: image.alt_amsl_m };
-    let message_rotation = pose_sync::enu_from_camera_of_message_q(image.attitude_q_wxyz);
     let time_ms = f64::from(image.time_boot_ms);
-    match (buffer.camera_at(time_ms, commanded), buffer.vehicle_at(time_ms)) {
-        (Ok(pose), Ok(vehicle)) => {
+    match (buffer.camera_at(time_ms, commanded), buffer.vehicle_at(time_ms), &image.reported) {
+        (Ok(pose), Ok(vehicle), reported) => {
+            let Some(reported) = reported else {
+                return Ok(Tagged {
+                    enu_from_camera: pose.enu_from_camera,
+                    geodetic: pose.geodetic,
+                    gimbal: pose.gimbal,
+                    source: PoseSource::Telemetry,
+                    residual: None,
+                });
+            };
             // The message gives the vehicle's position and the camera's
             // attitude at exposure: compare like with like.
-            let reported_enu = frame.enu_from_geodetic(&reported);
+            let message_rotation = pose_sync::enu_from_camera_of_message_q(reported.attitude_q_wxyz);
+            let reported_enu = frame.enu_from_geodetic(&reported.geodetic);
             let message = nalgebra::Isometry3::from_parts(nalgebra::Translation3::from(reported_enu), message_rotation);
             let ours = nalgebra::Isometry3::from_parts(
                 nalgebra::Translation3::from(vehicle.position_enu_m),
@@ -582,28 +766,29 @@ fn tag(buffer: &PoseBuffer, image: &CapturedImage, commanded: GimbalAngles) -> T
             } else {
                 pose.enu_from_camera
             };
-            Tagged {
+            Ok(Tagged {
                 enu_from_camera,
                 geodetic: pose.geodetic,
                 gimbal: pose.gimbal,
                 source: PoseSource::Telemetry,
                 residual: Some(residual),
-            }
+            })
         }
-        (Err(e), _) | (_, Err(e)) => {
+        (Err(e), _, Some(reported)) | (_, Err(e), Some(reported)) => {
             tracing::warn!(image = image.image_index, "{e}; tagging from the camera message");
-            let centre = frame.enu_from_geodetic(&reported);
-            Tagged {
+            let centre = frame.enu_from_geodetic(&reported.geodetic);
+            Ok(Tagged {
                 enu_from_camera: nalgebra::Isometry3::from_parts(
                     nalgebra::Translation3::from(centre),
-                    message_rotation,
+                    pose_sync::enu_from_camera_of_message_q(reported.attitude_q_wxyz),
                 ),
-                geodetic: reported,
+                geodetic: reported.geodetic,
                 gimbal: commanded,
                 source: PoseSource::CameraMessage,
                 residual: None,
-            }
+            })
         }
+        (Err(e), _, None) | (_, Err(e), None) => Err(format!("no telemetry pose at its exposure ({e})")),
     }
 }
 
@@ -625,7 +810,10 @@ fn telemetry_json(vehicle: &Vehicle) -> serde_json::Value {
 struct JobContext {
     vehicle: Arc<Vehicle>,
     mission: Arc<SortieMission>,
+    /// The camera re-shoots trigger.
     camera: Arc<Camera>,
+    /// Images taken so far, from wherever frames come.
+    shots: tokio::sync::watch::Receiver<usize>,
     frame: LocalFrame,
     config: FlyConfig,
 }
@@ -718,13 +906,23 @@ async fn run_job(context: &JobContext, action: Action) -> Vec<Event> {
             }
             vec![Event::Uploaded]
         }
-        Action::Arm => match vehicle.arm(false).await {
-            Ok(_) => match vehicle.wait_armed(true, Duration::from_secs(5)).await {
+        Action::Arm => {
+            // An autopilot says why it refuses in a STATUSTEXT ("Preflight
+            // Fail: ..."); the crew needs that, not only DENIED.
+            let mut texts = vehicle.telemetry().status_texts();
+            let outcome = match vehicle.arm(false).await {
+                Ok(_) => vehicle.wait_armed(true, Duration::from_secs(5)).await.map_err(|e| e.to_string()),
+                Err(e) => Err(e.to_string()),
+            };
+            match outcome {
                 Ok(()) => vec![Event::Armed],
-                Err(e) => refused("arm", &e),
-            },
-            Err(e) => refused("arm", &e),
-        },
+                Err(e) => {
+                    let why = autopilot_complaints(&mut texts, Duration::from_millis(500)).await;
+                    let e = if why.is_empty() { e } else { format!("{e}; the autopilot says: {}", why.join("; ")) };
+                    refused("arm", &e)
+                }
+            }
+        }
         Action::StartMission => match vehicle.start_mission(mission.items.len() as u16).await {
             Ok(()) => vec![Event::MissionStarted],
             Err(e) => refused("mission start", &e),
@@ -766,6 +964,30 @@ async fn run_job(context: &JobContext, action: Action) -> Vec<Event> {
     }
 }
 
+/// The warnings and errors the autopilot sent (STATUSTEXT, severity
+/// WARNING or worse), waiting up to `wait` for the first.
+async fn autopilot_complaints(
+    texts: &mut tokio::sync::broadcast::Receiver<crate::vehicle::telemetry::StatusText>,
+    wait: Duration,
+) -> Vec<String> {
+    use mavlink::dialects::ardupilotmega::MavSeverity;
+    let deadline = tokio::time::Instant::now() + wait;
+    let mut complaints = Vec::new();
+    while let Ok(Ok(text)) = tokio::time::timeout_at(deadline, texts.recv()).await {
+        if (text.severity as u8) <= (MavSeverity::MAV_SEVERITY_WARNING as u8) {
+            complaints.push(text.text);
+            // The rest of a burst arrives with it.
+            if let Ok(Ok(more)) = tokio::time::timeout(Duration::from_millis(50), texts.recv()).await
+                && (more.severity as u8) <= (MavSeverity::MAV_SEVERITY_WARNING as u8)
+            {
+                complaints.push(more.text);
+            }
+            break;
+        }
+    }
+    complaints
+}
+
 /// Flies back to a planned capture pose — around the structure when the
 /// straight line would break the standoff — and shoots it.
 async fn reshoot(context: &JobContext, capture_index: usize) -> Result<(), String> {
@@ -784,12 +1006,12 @@ async fn reshoot(context: &JobContext, capture_index: usize) -> Result<(), Strin
     fly_to(context, target, Some(capture.yaw_deg), 0.3).await?;
     // Let the gimbal and the vehicle settle before the shot.
     tokio::time::sleep(Duration::from_millis(500)).await;
-    let mut count = context.camera.image_count();
+    let mut count = context.shots.clone();
     let before = *count.borrow();
     vehicle.capture(&context.camera).await.map_err(|e| e.to_string())?;
     let shot = tokio::time::timeout(Duration::from_secs(10), count.wait_for(|n| *n > before))
         .await
-        .map_err(|_| "no image report within 10 s".to_string())
+        .map_err(|_| "no image within 10 s".to_string())
         .and_then(|r| r.map(|_| ()).map_err(|e| e.to_string()));
     // Back where the mission was left, around the structure again: the
     // autopilot resumes with a straight line to its current item, which
