@@ -11,14 +11,15 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Duration;
 
-use nalgebra::Vector3;
+use nalgebra::{UnitQuaternion, Vector3};
+use serde_json::json;
 use std::collections::BTreeSet;
 use twinspect::capture::dataset::Dataset;
 use twinspect::capture::pose_sync::Mount;
 
 use twinspect::flight::sortie::next_sortie;
 use twinspect::flight::state::{Action, Event, FlightState, Phase, ReturnReason};
-use twinspect::flight::supervisor::{FlightSummary, FlyConfig, fly};
+use twinspect::flight::supervisor::{CameraFolder, FlightSummary, FlyConfig, fly};
 use twinspect::flight::watch::Watcher;
 use twinspect::link::heartbeat::Identity;
 use twinspect::link::param_file::ParamFile;
@@ -33,30 +34,49 @@ use twinspect_sim::config::SimConfig;
 use twinspect_sim::runner::{SimHandle, SimVehicle};
 use twinspect_sim::world::{Scene, Variant};
 
+use crate::mqtt::{Broker, Ground, KEY, Received, assert_complete_and_ordered, free_port};
+use crate::projection::project_truth_mesh;
+use crate::relay::Relay;
+
 fn repo() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
 
-fn tower_plan() -> MissionPlan {
-    let spec = MissionSpec::load(&repo().join("missions/sim-tower.toml")).unwrap();
+/// The plan of `missions/{name}.toml`.
+fn plan_of(name: &str) -> MissionPlan {
+    let spec = MissionSpec::load(&repo().join(format!("missions/{name}.toml"))).unwrap();
     planner::plan(&spec).unwrap()
 }
 
+fn tower_plan() -> MissionPlan {
+    plan_of("sim-tower")
+}
+
 async fn spawn_sim(plan: &MissionPlan, config: SimConfig) -> SimHandle {
+    spawn_scene(plan, "tower", config).await
+}
+
+/// The simulator at the plan's launch point with the built-in scene `scene`.
+async fn spawn_scene(plan: &MissionPlan, scene: &str, config: SimConfig) -> SimHandle {
     let launch = plan.frame().geodetic_from_enu(&Vector3::from(plan.home_enu_m));
     let home = twinspect_sim::geo::Geodetic {
         lat_deg: launch.lat_deg,
         lon_deg: launch.lon_deg,
         alt_amsl_m: launch.alt_amsl_m,
     };
-    let scene = Scene::builtin("tower", Variant::Reference).unwrap();
+    let scene = Scene::builtin(scene, Variant::Reference).unwrap();
     SimVehicle::spawn(SimConfig { home: Some(home), ..config }, Some(Arc::new(scene))).await.unwrap()
 }
 
 async fn connect(sim: &SimHandle) -> Arc<Vehicle> {
+    connect_to(sim.local_addr).await
+}
+
+/// The agent's vehicle, through the link at `address` (the simulator or a relay to it).
+async fn connect_to(address: std::net::SocketAddr) -> Arc<Vehicle> {
     // The agent's log shows with --nocapture.
     let _ = tracing_subscriber::fmt().with_test_writer().with_env_filter("twinspect=info").try_init();
-    let link = Link::connect(LinkConfig::new(Address::UdpOut(sim.local_addr), Identity::companion(1))).await.unwrap();
+    let link = Link::connect(LinkConfig::new(Address::UdpOut(address), Identity::companion(1))).await.unwrap();
     Arc::new(Vehicle::connect(Arc::new(link), Duration::from_secs(5), VehicleConfig::default()).await.unwrap())
 }
 
@@ -77,12 +97,14 @@ fn fly_config(plan: MissionPlan, out: &Path) -> FlyConfig {
         mount: Mount { offset_frd_m: Vector3::new(0.1, 0.0, 0.05) },
         preflight_wait: Duration::from_secs(10),
         reshoot_timeout: Duration::from_secs(30),
+        camera_folder: None,
     }
 }
 
 #[derive(serde::Deserialize)]
 struct TruthFrame {
     image_index: i32,
+    time_utc_us: u64,
     position_enu_m: [f64; 3],
     forward_enu: [f64; 3],
 }
@@ -159,6 +181,22 @@ async fn the_sim_tower_mission_is_flown_end_to_end_with_every_capture_stored_and
     assert!(a95 <= 0.3, "axis error p95 {a95}°");
     // No frame is grossly wrong (a stale gimbal angle would be tens of degrees).
     assert!(*axis_deg.last().unwrap() <= 1.0, "axis error max {}°", axis_deg.last().unwrap());
+
+    // transforms.json read back as a NeRF tool would: the truth mesh lands
+    // on the rendered object; turned by 2°, it visibly does not.
+    let scene = Scene::builtin("tower", Variant::Reference).unwrap();
+    let identity = UnitQuaternion::identity();
+    let projected = project_truth_mesh(&dataset_dir, &sim.image_dir, &scene, 8, &identity);
+    assert_eq!(projected.len(), 8);
+    for p in &projected {
+        println!("{}: {} mesh points in view, {:.1} % on the object", p.file_path, p.in_view, 100.0 * p.on_object);
+        assert!(p.in_view >= 50 && p.on_object >= 0.97, "{p:?}");
+    }
+    let turned = UnitQuaternion::from_axis_angle(&Vector3::y_axis(), 2f64.to_radians());
+    let off = project_truth_mesh(&dataset_dir, &sim.image_dir, &scene, 8, &turned);
+    let mean_off = off.iter().map(|p| p.on_object).sum::<f64>() / off.len() as f64;
+    println!("turned by 2°: {:.1} % on the object", 100.0 * mean_off);
+    assert!(mean_off < 0.95, "a 2° error should move the mesh off the object: {off:?}");
     sim.shutdown().await;
 }
 
@@ -404,4 +442,197 @@ async fn a_recorded_flight_replays_through_the_state_machine_to_the_same_end_eve
     let (again, _) = replay(&recording, &plan);
     assert_eq!(actions, again);
     assert!(actions.iter().any(|a| matches!(a, Action::Report { kind, .. } if kind == "ring_complete")));
+}
+
+/// The captures of `plan` stored once each in `out` (a single-sortie flight).
+fn assert_single_sortie_complete(summary: &FlightSummary, plan: &MissionPlan, out: &Path) {
+    assert_eq!(plan.sorties.len(), 1, "the test expects one sortie");
+    assert_complete(summary, plan, out);
+}
+
+/// Reads the ground's messages into `log` until `until` holds for one (or `timeout`).
+async fn ground_until(
+    ground: &mut Ground,
+    log: &mut Vec<Received>,
+    what: &str,
+    timeout: Duration,
+    until: impl Fn(&Received) -> bool,
+) {
+    let deadline = tokio::time::Instant::now() + timeout;
+    loop {
+        let left = deadline.saturating_duration_since(tokio::time::Instant::now());
+        let message = tokio::time::timeout(left, ground.messages.recv())
+            .await
+            .unwrap_or_else(|_| panic!("no {what} within {timeout:?}; last: {:?}", log.last()))
+            .expect("ground task ended");
+        let done = until(&message);
+        log.push(message);
+        if done {
+            return;
+        }
+    }
+}
+
+fn now_utc_us() -> u64 {
+    u64::try_from(std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_micros()).unwrap()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_sim_dog_mission_reports_over_mqtt_through_a_broker_restart_and_obeys_a_signed_pause_and_resume() {
+    let plan = plan_of("sim-dog");
+    let sim = spawn_scene(&plan, "dog", SimConfig { time_scale: 4.0, ..SimConfig::default() }).await;
+    let vehicle = connect(&sim).await;
+    let mut broker = Broker::spawn(free_port());
+    let id = crate::mqtt::vehicle();
+    let mut ground = Ground::connect(broker.port, &id).await;
+    let out = tempfile::tempdir().unwrap();
+    let dataset_dir = out.path().join("capture");
+    let mut mqtt_config = crate::mqtt::config(&broker.url(), &id, &out.path().join("outbox"));
+    mqtt_config.command_key = Some(KEY.to_vec());
+    let (mqtt, commands) = twinspect::mqtt::Mqtt::start(mqtt_config).await.unwrap();
+    let handle = mqtt.clone();
+    let flight = tokio::spawn(fly(vehicle.clone(), fly_config(plan.clone(), &dataset_dir), Some((mqtt, commands))));
+    let topic = |leaf: &str| format!("twinspect/{id}/{leaf}");
+    let is_event = |m: &Received, kind: &str| m.topic == topic("events") && m.payload["kind"] == kind;
+    let mut log = Vec::new();
+
+    // A few captures in, the broker goes away for 3 s and comes back.
+    for _ in 0..5 {
+        ground_until(&mut ground, &mut log, "a capture event", Duration::from_secs(120), |m| is_event(m, "capture"))
+            .await;
+    }
+    broker.stop();
+    tokio::time::sleep(Duration::from_secs(3)).await;
+    broker.start();
+    // The agent re-asserts its state once it is back (and subscribed: it
+    // subscribes first): commands sent before then would find no one. (The
+    // broker publishes the agent's last will, offline, for the cut connection.)
+    ground_until(&mut ground, &mut log, "the agent's state after the restart", Duration::from_secs(30), |m| {
+        m.topic == topic("state") && !m.retain && m.payload["phase"] != "offline"
+    })
+    .await;
+
+    // A signed pause holds the vehicle; a signed resume continues the mission.
+    let cmd = topic("cmd");
+    ground
+        .publish(cmd.clone(), twinspect::mqtt::sign_command(KEY, "pause", now_utc_us(), "pause-0001", json!({})))
+        .await;
+    ground_until(&mut ground, &mut log, "the pause's ack", Duration::from_secs(30), |m| {
+        m.topic == topic("cmd/ack") && m.payload["nonce"] == "pause-0001" && m.payload["stage"] == "execution"
+    })
+    .await;
+    assert_eq!(log.last().unwrap().payload["accepted"], true, "{:?}", log.last());
+    // The state is the latest value, not queued behind the ack: it may have come first.
+    let paused = |m: &Received| m.topic == topic("state") && m.payload["phase"] == "paused";
+    if !log.iter().any(paused) {
+        ground_until(&mut ground, &mut log, "the paused state", Duration::from_secs(10), paused).await;
+    }
+    // A command without the key is refused and changes nothing.
+    let forged =
+        twinspect::mqtt::sign_command(b"not the operator's key", "abort", now_utc_us(), "forged-0001", json!({}));
+    ground.publish(cmd.clone(), forged).await;
+    ground_until(&mut ground, &mut log, "the forged command's ack", Duration::from_secs(10), |m| {
+        m.topic == topic("cmd/ack") && m.payload["nonce"] == "forged-0001"
+    })
+    .await;
+    assert_eq!(log.last().unwrap().payload["accepted"], false, "{:?}", log.last());
+    let stored_while_paused = journal_frames(&dataset_dir);
+    tokio::time::sleep(Duration::from_secs(2)).await;
+    assert_eq!(journal_frames(&dataset_dir), stored_while_paused, "captures went on while paused");
+    ground.publish(cmd, twinspect::mqtt::sign_command(KEY, "resume", now_utc_us(), "resume-0001", json!({}))).await;
+    ground_until(&mut ground, &mut log, "the surveying state again", Duration::from_secs(30), |m| {
+        m.topic == topic("state") && m.payload["phase"] == "surveying"
+    })
+    .await;
+
+    let summary = flight.await.unwrap().unwrap();
+    handle.shutdown(Duration::from_secs(10)).await;
+    assert_single_sortie_complete(&summary, &plan, &dataset_dir);
+    ground_until(&mut ground, &mut log, "the result", Duration::from_secs(30), |m| m.topic == topic("result")).await;
+    let result = &log.last().unwrap().payload;
+    assert_eq!(result["summary"]["stored"], plan.captures.len(), "{result}");
+
+    // Every QoS 1 event, the outage's included, arrived once at least and in order.
+    let seqs: Vec<u64> =
+        log.iter().filter(|m| m.topic == topic("events")).map(|m| m.payload["seq"].as_u64().unwrap()).collect();
+    let last = *seqs.iter().max().unwrap();
+    assert_complete_and_ordered(&seqs, *seqs.iter().min().unwrap()..last + 1);
+    let mut captures: Vec<String> = log
+        .iter()
+        .filter(|m| is_event(m, "capture"))
+        .map(|m| m.payload["message"].as_str().unwrap().to_owned())
+        .collect();
+    captures.sort();
+    captures.dedup();
+    assert_eq!(captures.len(), plan.captures.len(), "one capture event per stored frame");
+    sim.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_sim_chair_mission_rides_out_a_10_s_autopilot_link_blackout_and_stores_every_capture_once() {
+    let plan = plan_of("sim-chair");
+    let sim = spawn_scene(&plan, "chair", SimConfig { time_scale: 3.0, ..SimConfig::default() }).await;
+    let relay = Relay::start(sim.local_addr).await;
+    let vehicle = connect_to(relay.local_addr).await;
+    let out = tempfile::tempdir().unwrap();
+    let dataset_dir = out.path().join("capture");
+    let flight = tokio::spawn(fly(vehicle.clone(), fly_config(plan.clone(), &dataset_dir), None));
+    let started = std::time::Instant::now();
+    while journal_frames(&dataset_dir) < 10 {
+        assert!(started.elapsed() < Duration::from_secs(120), "too few frames before the blackout");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    relay.set_cut(true);
+    let cut_at = journal_frames(&dataset_dir);
+    let mut noticed = false;
+    for _ in 0..100 {
+        tokio::time::sleep(Duration::from_millis(100)).await;
+        noticed |= vehicle.heartbeat().is_some_and(|h| !h.alive);
+    }
+    assert_eq!(journal_frames(&dataset_dir), cut_at, "frames stored with no link");
+    relay.set_cut(false);
+    assert!(noticed, "the agent did not notice the blackout");
+    assert!(relay.dropped() > 100, "the relay dropped only {} datagrams", relay.dropped());
+    let summary = flight.await.unwrap().unwrap();
+    assert_single_sortie_complete(&summary, &plan, &dataset_dir);
+    sim.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn frames_from_a_companion_camera_folder_are_timed_by_their_exif_and_tagged_within_the_gnss_error() {
+    let plan = tower_plan();
+    let sim = spawn_sim(&plan, SimConfig { time_scale: 5.0, ..SimConfig::default() }).await;
+    let vehicle = connect(&sim).await;
+    let out = tempfile::tempdir().unwrap();
+    let dataset_dir = out.path().join("capture");
+    // The simulated camera's files stand for a driver's: written to a
+    // temporary name and renamed, stamped with DateTimeOriginal.
+    let folder = CameraFolder { dir: sim.image_dir.clone(), file_delay: Duration::ZERO };
+    let config = FlyConfig { camera_folder: Some(folder), ..fly_config(plan.clone(), &dataset_dir) };
+    let summary = fly(vehicle, config, None).await.unwrap();
+    assert_complete(&summary, &plan, &dataset_dir);
+    let dataset = Dataset::resume(&dataset_dir, None).unwrap();
+    assert_eq!(dataset.header().camera.make, "companion camera");
+    // No frame went through the MAVLink reports: none has a residual against one.
+    assert!(dataset.frames().iter().all(|f| f.sync_residual_m.is_none()), "a frame was tagged from a report");
+    // Against the truth, matched by exposure time (EXIF keeps milliseconds).
+    let truth: TruthFile =
+        serde_json::from_str(&std::fs::read_to_string(sim.image_dir.join("truth.json")).unwrap()).unwrap();
+    let mut centre_m: Vec<f64> = dataset
+        .frames()
+        .iter()
+        .map(|f| {
+            let t = truth
+                .frames
+                .iter()
+                .min_by_key(|t| t.time_utc_us.abs_diff(f.time_utc_us))
+                .filter(|t| t.time_utc_us.abs_diff(f.time_utc_us) <= 1_000)
+                .unwrap_or_else(|| panic!("no true exposure within 1 ms of frame {}", f.capture_index));
+            (Vector3::from(f.position_enu_m) - Vector3::from(t.position_enu_m)).norm()
+        })
+        .collect();
+    let c95 = percentile(&mut centre_m, 0.95);
+    println!("folder camera: centre error p95 {c95:.4} m over {} frames", centre_m.len());
+    assert!(c95 <= 0.05, "centre error p95 {c95} m");
+    sim.shutdown().await;
 }

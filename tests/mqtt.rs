@@ -25,7 +25,7 @@ use serde_json::{Value, json};
 use tokio::sync::{mpsc, watch};
 use twinspect::mqtt::{Mqtt, MqttConfig, MqttStatus, OperatorCommand, sign_command};
 
-const KEY: &[u8] = b"an operator key of 32 bytes ...!";
+pub(crate) const KEY: &[u8] = b"an operator key of 32 bytes ...!";
 
 // ---------------------------------------------------------------- broker
 
@@ -38,7 +38,7 @@ fn mosquitto_binary() -> Option<PathBuf> {
     candidates.into_iter().find(|path| path.is_file())
 }
 
-fn free_port() -> u16 {
+pub(crate) fn free_port() -> u16 {
     TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
 }
 
@@ -47,8 +47,8 @@ fn accepts(port: u16) -> bool {
 }
 
 /// A Mosquitto broker for one test: spawned (restartable) or the shared one.
-struct Broker {
-    port: u16,
+pub(crate) struct Broker {
+    pub(crate) port: u16,
     spawned: Option<Spawned>,
 }
 
@@ -60,7 +60,7 @@ struct Spawned {
 
 impl Broker {
     /// A broker for tests that do not restart it.
-    fn any() -> Broker {
+    pub(crate) fn any() -> Broker {
         if mosquitto_binary().is_some() {
             return Broker::spawn(free_port());
         }
@@ -73,7 +73,7 @@ impl Broker {
     }
 
     /// A broker of our own on `port` (the tests that stop and restart it).
-    fn spawn(port: u16) -> Broker {
+    pub(crate) fn spawn(port: u16) -> Broker {
         let binary = mosquitto_binary().unwrap_or_else(|| {
             panic!("this test stops and restarts the broker: it needs the mosquitto binary (PATH or /usr/sbin)")
         });
@@ -83,7 +83,7 @@ impl Broker {
         broker
     }
 
-    fn start(&mut self) {
+    pub(crate) fn start(&mut self) {
         let port = self.port;
         let spawned = self.spawned.as_mut().expect("only a spawned broker can be started");
         let dir = spawned.dir.path();
@@ -123,7 +123,7 @@ impl Broker {
 
     /// Stops the broker gracefully (SIGTERM: it saves its sessions) and
     /// waits until it has exited.
-    fn stop(&mut self) {
+    pub(crate) fn stop(&mut self) {
         let spawned = self.spawned.as_mut().expect("only a spawned broker can be stopped");
         if let Some(mut child) = spawned.child.take() {
             let _ = Command::new("kill").arg("-TERM").arg(child.id().to_string()).status();
@@ -139,7 +139,7 @@ impl Broker {
         }
     }
 
-    fn url(&self) -> String {
+    pub(crate) fn url(&self) -> String {
         format!("mqtt://127.0.0.1:{}", self.port)
     }
 }
@@ -162,22 +162,22 @@ fn log_tail(dir: &Path) -> String {
 
 /// One message the ground station received.
 #[derive(Debug, Clone)]
-struct Received {
-    topic: String,
-    payload: Value,
-    retain: bool,
+pub(crate) struct Received {
+    pub(crate) topic: String,
+    pub(crate) payload: Value,
+    pub(crate) retain: bool,
 }
 
 /// A ground-station client subscribed to `twinspect/{vehicle}/#`.
-struct Ground {
+pub(crate) struct Ground {
     client: AsyncClient,
-    messages: mpsc::UnboundedReceiver<Received>,
+    pub(crate) messages: mpsc::UnboundedReceiver<Received>,
     task: tokio::task::JoinHandle<()>,
 }
 
 impl Ground {
     /// Connects (persistent session) and returns once subscribed.
-    async fn connect(port: u16, vehicle: &str) -> Ground {
+    pub(crate) async fn connect(port: u16, vehicle: &str) -> Ground {
         let mut options = MqttOptions::new(format!("ground-{vehicle}-{}", unique()), "127.0.0.1", port);
         options.set_clean_session(false);
         options.set_keep_alive(Duration::from_secs(5));
@@ -242,7 +242,7 @@ impl Ground {
         seqs
     }
 
-    async fn publish(&self, topic: String, payload: String) {
+    pub(crate) async fn publish(&self, topic: String, payload: String) {
         self.client.publish(topic, QoS::AtLeastOnce, false, payload).await.unwrap();
     }
 }
@@ -256,7 +256,7 @@ impl Drop for Ground {
 /// Every seq in `range` arrived, and de-duplicated (first arrivals) they
 /// are in order. Repeats are allowed (at-least-once; the ground drops them
 /// by `seq`), including of messages before `range`.
-fn assert_complete_and_ordered(seqs: &[u64], range: std::ops::Range<u64>) {
+pub(crate) fn assert_complete_and_ordered(seqs: &[u64], range: std::ops::Range<u64>) {
     let mut first_seen = Vec::new();
     for seq in seqs.iter().filter(|seq| range.contains(seq)) {
         if !first_seen.contains(seq) {
@@ -274,11 +274,11 @@ fn unique() -> String {
     format!("{}-{}-{nanos}", std::process::id(), COUNTER.fetch_add(1, Ordering::Relaxed))
 }
 
-fn vehicle() -> String {
+pub(crate) fn vehicle() -> String {
     format!("uav-{}", unique())
 }
 
-fn config(url: &str, vehicle: &str, queue_dir: &Path) -> MqttConfig {
+pub(crate) fn config(url: &str, vehicle: &str, queue_dir: &Path) -> MqttConfig {
     let mut config = MqttConfig::new(url, vehicle, queue_dir);
     config.keep_alive = Duration::from_secs(1);
     config.telemetry_min_interval = Duration::from_millis(200);
@@ -368,6 +368,44 @@ async fn every_event_arrives_in_order_across_a_broker_restart_mid_stream() {
     assert_complete_and_ordered(&seqs, 0..200);
     assert!(queued_during_outage > 0, "the outage queued nothing; the test did not test it");
     wait_status(&mqtt, "the outbox to drain", |s| s.queued == 0).await;
+    mqtt.shutdown(Duration::from_secs(2)).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn after_a_broker_restart_the_agent_announces_itself_and_takes_commands_again() {
+    let vehicle = vehicle();
+    let queue = tempfile::tempdir().unwrap();
+    let mut broker = Broker::spawn(free_port());
+    let mut ground = Ground::connect(broker.port, &vehicle).await;
+    let mut agent_config = config(&broker.url(), &vehicle, queue.path());
+    agent_config.command_key = Some(KEY.to_vec());
+    let (mqtt, mut commands) = Mqtt::start(agent_config).await.unwrap();
+    ground.next_on(&vehicle, "state", Duration::from_secs(10)).await;
+    broker.stop();
+    wait_status(&mqtt, "the agent to notice the outage", |s| !s.connected).await;
+    broker.start();
+    // The broker publishes the agent's last will (offline) for the
+    // connection its restart cut; then the agent, back, re-asserts its state
+    // (live, not the retained copy a resubscription replays).
+    let mut saw_will = false;
+    loop {
+        let state = ground.next_on(&vehicle, "state", Duration::from_secs(20)).await;
+        saw_will |= state.payload["phase"] == "offline";
+        if !state.retain && state.payload["phase"] != "offline" {
+            break;
+        }
+    }
+    assert!(saw_will, "the restart cut the agent's connection: its last will should have said offline");
+    let now_us =
+        u64::try_from(std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_micros()).unwrap();
+    ground
+        .publish(format!("twinspect/{vehicle}/cmd"), sign_command(KEY, "pause", now_us, "after-restart", Value::Null))
+        .await;
+    let command = tokio::time::timeout(Duration::from_secs(10), commands.recv())
+        .await
+        .expect("the command sent after the restart never reached the agent")
+        .unwrap();
+    assert_eq!((command.command, command.nonce.as_str()), (OperatorCommand::Pause, "after-restart"));
     mqtt.shutdown(Duration::from_secs(2)).await;
 }
 

@@ -11,7 +11,10 @@
 //! * [`flight`] — the onboard agent against the simulator: a mission flown
 //!   end to end, every capture stored and tagged, tags against the truth;
 //!   low battery, return and the next sortie; SIGKILL and `--resume`; 20 %
-//!   packet loss.
+//!   packet loss; MQTT through a broker restart with operator commands;
+//!   a 10 s autopilot link blackout; `transforms.json` read back by
+//!   projecting the truth mesh ([`projection`]); the link cut through a
+//!   [`relay`].
 //! * [`ground_station`] — `upload`, `download`, `params check|apply`,
 //!   `status` and `record` through the binary against the simulator.
 //! * [`link`] — the live MAVLink link against the simulated vehicle:
@@ -36,6 +39,8 @@ mod ground_station;
 mod link;
 mod mqtt;
 mod plan;
+mod projection;
+mod relay;
 mod replay;
 mod report_html;
 mod store;
