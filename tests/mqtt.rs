@@ -29,7 +29,7 @@ pub(crate) const KEY: &[u8] = b"an operator key of 32 bytes ...!";
 
 // ---------------------------------------------------------------- broker
 
-fn mosquitto_binary() -> Option<PathBuf> {
+pub(crate) fn mosquitto_binary() -> Option<PathBuf> {
     let mut candidates: Vec<PathBuf> = std::env::var_os("PATH")
         .map(|path| std::env::split_paths(&path).map(|dir| dir.join("mosquitto")).collect())
         .unwrap_or_default();
@@ -55,6 +55,9 @@ pub(crate) struct Broker {
 struct Spawned {
     binary: PathBuf,
     dir: tempfile::TempDir,
+    /// Configuration lines before the plain listener (global settings such
+    /// as `per_listener_settings`) and after it (other listeners, TLS).
+    extra_config: (String, String),
     child: Option<Child>,
 }
 
@@ -74,11 +77,16 @@ impl Broker {
 
     /// A broker of our own on `port` (the tests that stop and restart it).
     pub(crate) fn spawn(port: u16) -> Broker {
+        Broker::spawn_with(port, tempfile::tempdir().unwrap(), (String::new(), String::new()))
+    }
+
+    /// A broker of our own on `port` with its files in `dir` and
+    /// `extra_config` lines before and after the plain listener's.
+    pub(crate) fn spawn_with(port: u16, dir: tempfile::TempDir, extra_config: (String, String)) -> Broker {
         let binary = mosquitto_binary().unwrap_or_else(|| {
-            panic!("this test stops and restarts the broker: it needs the mosquitto binary (PATH or /usr/sbin)")
+            panic!("this test runs a broker of its own: it needs the mosquitto binary (PATH or /usr/sbin)")
         });
-        let dir = tempfile::tempdir().unwrap();
-        let mut broker = Broker { port, spawned: Some(Spawned { binary, dir, child: None }) };
+        let mut broker = Broker { port, spawned: Some(Spawned { binary, dir, extra_config, child: None }) };
         broker.start();
         broker
     }
@@ -92,9 +100,11 @@ impl Broker {
         let user = Command::new("id").arg("-un").output().ok().and_then(|o| String::from_utf8(o.stdout).ok());
         let user = user.map(|u| u.trim().to_owned()).filter(|u| !u.is_empty()).unwrap_or_else(|| "root".into());
         let config = format!(
-            "listener {port} 127.0.0.1\nallow_anonymous true\npersistence true\npersistence_location {}/\n\
-             user {user}\nlog_dest stderr\n",
-            dir.display()
+            "{}listener {port} 127.0.0.1\nallow_anonymous true\npersistence true\npersistence_location {}/\n\
+             user {user}\nlog_dest stderr\n{}",
+            spawned.extra_config.0,
+            dir.display(),
+            spawned.extra_config.1
         );
         let config_path = dir.join("mosquitto.conf");
         std::fs::write(&config_path, config).unwrap();
@@ -213,7 +223,7 @@ impl Ground {
     }
 
     /// The next message on `twinspect/{vehicle}/{leaf}` within `timeout`.
-    async fn next_on(&mut self, vehicle: &str, leaf: &str, timeout: Duration) -> Received {
+    pub(crate) async fn next_on(&mut self, vehicle: &str, leaf: &str, timeout: Duration) -> Received {
         let topic = format!("twinspect/{vehicle}/{leaf}");
         tokio::time::timeout(timeout, async {
             loop {
@@ -293,7 +303,7 @@ async fn wait_for(what: &str, timeout: Duration, mut condition: impl FnMut() -> 
     }
 }
 
-async fn wait_status(mqtt: &Mqtt, what: &str, condition: impl Fn(&MqttStatus) -> bool) {
+pub(crate) async fn wait_status(mqtt: &Mqtt, what: &str, condition: impl Fn(&MqttStatus) -> bool) {
     wait_for(what, Duration::from_secs(15), || condition(&mqtt.status())).await;
 }
 

@@ -1,5 +1,8 @@
 //! Integration tests: one binary, this file is the table of contents.
 //!
+//! * [`mqtt`] — the agent's MQTT link against a real Mosquitto: the outbox
+//!   across outages and restarts, command authentication, the last will.
+//! * [`mqtt_tls`] — the same link over TLS with a password.
 //! * [`plan`] — `twinspect plan` end to end: every spec in `missions/`
 //!   plans and meets its coverage goal; outputs are complete and readable;
 //!   bad specs fail with a one-line error and write nothing.
@@ -38,6 +41,7 @@ mod flight;
 mod ground_station;
 mod link;
 mod mqtt;
+mod mqtt_tls;
 mod plan;
 mod projection;
 mod relay;
