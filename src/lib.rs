@@ -59,6 +59,7 @@ pub mod inspection;
 pub mod link;
 pub mod mission;
 pub mod mqtt;
+pub mod reconstruct;
 pub mod registration;
 pub mod report;
 pub mod store;

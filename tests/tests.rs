@@ -22,6 +22,8 @@
 //!   `status` and `record` through the binary against the simulator.
 //! * [`link`] — the live MAVLink link against the simulated vehicle:
 //!   discovery, statistics, blackout and recovery, corruption, signing.
+//! * [`reconstruct`] — multi-view stereo on the simulator's exact-pose
+//!   captures against the truth mesh; the command end to end.
 //! * [`replay`] — `.tlog` reading and the census on the real PX4 and
 //!   ArduSub recordings in `../shared/data/`; `twinspect replay` end to end.
 //! * [`report_html`] — `report.html` in headless Chromium: the WebGL
@@ -44,6 +46,7 @@ mod mqtt;
 mod mqtt_tls;
 mod plan;
 mod projection;
+mod reconstruct;
 mod relay;
 mod replay;
 mod report_html;

@@ -9,6 +9,7 @@ mod fly;
 mod inspect;
 mod params;
 mod plan;
+mod reconstruct;
 mod record;
 mod replay;
 mod status;
@@ -40,6 +41,8 @@ enum Command {
     Fly(fly::FlyArgs),
     /// Align a current point cloud to the reference (ICP with scale), compare them and report the defects.
     Compare(compare::CompareArgs),
+    /// Reconstruct a dense point cloud from a capture's images and poses (multi-view stereo).
+    Reconstruct(reconstruct::ReconstructArgs),
     /// Read a MAVLink recording (.tlog) and print its census: messages, rates, vehicle, mission as flown.
     Replay(replay::ReplayArgs),
     /// Upload a mission (.plan, plan.json or .waypoints) with its fence and rally points, and verify it by reading it back.
@@ -80,6 +83,7 @@ impl Cli {
                 // Coverage incomplete: a distinct status for scripts.
                 code => std::process::exit(code),
             },
+            Command::Reconstruct(args) => reconstruct::run(&args),
             Command::Replay(args) => replay::run(&args),
             Command::Upload(args) => upload::run_upload(&args),
             Command::Download(args) => upload::run_download(&args),

@@ -185,6 +185,23 @@ impl Aabb {
     pub fn contains(&self, p: &Point3<f64>) -> bool {
         (0..3).all(|i| p[i] >= self.min[i] && p[i] <= self.max[i])
     }
+
+    /// The eight corners.
+    pub fn corners(&self) -> [Point3<f64>; 8] {
+        let (a, b) = (self.min, self.max);
+        [0, 1, 2, 3, 4, 5, 6, 7].map(|i| {
+            Point3::new(
+                if i & 1 == 0 { a.x } else { b.x },
+                if i & 2 == 0 { a.y } else { b.y },
+                if i & 4 == 0 { a.z } else { b.z },
+            )
+        })
+    }
+
+    /// The centre.
+    pub fn centre(&self) -> Point3<f64> {
+        Point3::from((self.min.coords + self.max.coords) / 2.0)
+    }
 }
 
 /// A point cloud. Every attribute that is present has one entry per point.

@@ -35,6 +35,7 @@ pub mod mesh_io;
 pub mod render;
 pub mod scene;
 pub mod spec;
+pub mod synthetic;
 pub mod texture;
 pub mod truth;
 

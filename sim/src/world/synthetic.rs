@@ -1,0 +1,138 @@
+//! Exact-pose captures of a scene, as a NeRF dataset: views on rings
+//! around the structure rendered by [`Scene::render`], written as PNGs with
+//! a nerfstudio `transforms.json` (OpenGL camera-to-world, scene ENU
+//! metres) — the input reconstruction is measured on — and the visible
+//! part of the truth surface to measure it against.
+
+use std::path::Path;
+
+use nalgebra::{Isometry3, Matrix4, Point3, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde_json::json;
+
+use super::render::{RenderOptions, world_from_camera_looking_at};
+use super::{CameraIntrinsics, Scene};
+
+/// Ring elevations above the structure's centre, degrees.
+const ELEVATIONS_DEG: [f64; 3] = [12.0, 32.0, 55.0];
+
+/// `count` camera poses (OpenCV axes) on three rings about the structure,
+/// far enough that its bounding sphere fills most of the shorter image side.
+pub fn orbit_poses(scene: &Scene, intrinsics: &CameraIntrinsics, count: usize) -> Vec<Isometry3<f64>> {
+    let (min, max) = scene.bounds();
+    let centre = nalgebra::center(&min, &max);
+    let radius_m = (max - min).norm() / 2.0;
+    let half_fov =
+        (f64::from(intrinsics.height_px.min(intrinsics.width_px)) / 2.0 / intrinsics.fy_px.max(intrinsics.fx_px))
+            .atan();
+    let distance_m = radius_m / (0.9 * half_fov).sin();
+    let per_ring = count.div_ceil(ELEVATIONS_DEG.len());
+    let mut poses = Vec::with_capacity(count);
+    for (ring, elevation_deg) in ELEVATIONS_DEG.iter().enumerate() {
+        for i in 0..per_ring {
+            if poses.len() == count {
+                break;
+            }
+            // Rings offset by a third of a step so no two views share an azimuth.
+            let azimuth = (i as f64 + ring as f64 / 3.0) / per_ring as f64 * std::f64::consts::TAU;
+            let e = elevation_deg.to_radians();
+            let eye = centre + distance_m * Vector3::new(e.cos() * azimuth.sin(), e.cos() * azimuth.cos(), e.sin());
+            if let Some(pose) = world_from_camera_looking_at(&eye, &centre) {
+                poses.push(pose);
+            }
+        }
+    }
+    poses
+}
+
+/// Renders `poses` and writes `images/NNNN.png` and `transforms.json` into `dir`.
+pub fn write_capture(
+    scene: &Scene,
+    intrinsics: &CameraIntrinsics,
+    poses: &[Isometry3<f64>],
+    dir: &Path,
+) -> Result<(), String> {
+    let images = dir.join("images");
+    std::fs::create_dir_all(&images).map_err(|e| format!("{}: {e}", images.display()))?;
+    let options = RenderOptions::default();
+    let mut frames = Vec::with_capacity(poses.len());
+    for (i, pose) in poses.iter().enumerate() {
+        let file = format!("images/{i:04}.png");
+        let image = scene.render(intrinsics, pose, &options);
+        image.save(dir.join(&file)).map_err(|e| format!("{file}: {e}"))?;
+        let opengl_from_opencv = Matrix4::from_diagonal(&nalgebra::Vector4::new(1.0, -1.0, -1.0, 1.0));
+        let matrix = pose.to_homogeneous() * opengl_from_opencv;
+        let rows: Vec<Vec<f64>> = (0..4).map(|r| (0..4).map(|c| matrix[(r, c)]).collect()).collect();
+        frames.push(json!({"file_path": file, "transform_matrix": rows}));
+    }
+    let transforms = json!({
+        "camera_model": "OPENCV",
+        "fl_x": intrinsics.fx_px, "fl_y": intrinsics.fy_px,
+        "cx": intrinsics.cx_px, "cy": intrinsics.cy_px,
+        "w": intrinsics.width_px, "h": intrinsics.height_px,
+        "k1": 0.0, "k2": 0.0, "p1": 0.0, "p2": 0.0,
+        "frames": frames,
+    });
+    let path = dir.join("transforms.json");
+    std::fs::write(&path, transforms.to_string()).map_err(|e| format!("{}: {e}", path.display()))
+}
+
+/// About `count` points spread over the structure's surface (by area)
+/// that at least `min_views` of the cameras see unoccluded: the part of
+/// the truth a reconstruction from those views can be asked to recover.
+pub fn visible_surface_samples(
+    scene: &Scene,
+    intrinsics: &CameraIntrinsics,
+    poses: &[Isometry3<f64>],
+    count: usize,
+    min_views: usize,
+    seed: u64,
+) -> Vec<Point3<f64>> {
+    let mesh = scene.mesh();
+    let areas: Vec<f64> = (0..mesh.triangles.len())
+        .map(|t| {
+            let [a, b, c] = mesh.corners(t);
+            (b - a).cross(&(c - a)).norm() / 2.0
+        })
+        .collect();
+    let total: f64 = areas.iter().sum();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut samples = Vec::with_capacity(count);
+    for (t, area) in areas.iter().enumerate() {
+        // Expected count per triangle, the fraction drawn at random.
+        let expected = area / total * count as f64;
+        let n = expected.floor() as usize + usize::from(rng.random::<f64>() < expected.fract());
+        let [a, b, c] = mesh.corners(t);
+        for _ in 0..n {
+            let (mut u, mut v) = (rng.random::<f64>(), rng.random::<f64>());
+            if u + v > 1.0 {
+                (u, v) = (1.0 - u, 1.0 - v);
+            }
+            let p = a + (b - a) * u + (c - a) * v;
+            let seen = poses.iter().filter(|pose| sees(scene, intrinsics, pose, &p)).take(min_views).count();
+            if seen >= min_views {
+                samples.push(p);
+            }
+        }
+    }
+    samples
+}
+
+fn sees(scene: &Scene, intrinsics: &CameraIntrinsics, world_from_camera: &Isometry3<f64>, p: &Point3<f64>) -> bool {
+    let in_camera = world_from_camera.inverse() * p;
+    if in_camera.z <= 0.0 {
+        return false;
+    }
+    let u = intrinsics.cx_px + intrinsics.fx_px * in_camera.x / in_camera.z;
+    let v = intrinsics.cy_px + intrinsics.fy_px * in_camera.y / in_camera.z;
+    if u < 0.0 || v < 0.0 || u >= f64::from(intrinsics.width_px) || v >= f64::from(intrinsics.height_px) {
+        return false;
+    }
+    let eye = Point3::from(world_from_camera.translation.vector);
+    let distance = (p - eye).norm();
+    match scene.raycast(&eye, &(p - eye)) {
+        Some(hit) => hit.distance_m > distance - 1e-3 * distance.max(1.0),
+        None => true,
+    }
+}

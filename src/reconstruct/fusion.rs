@@ -1,0 +1,107 @@
+//! Depth-map fusion by geometric consistency: a pixel's 3-D point is kept
+//! when enough of its neighbour views saw a surface at the same depth
+//! there (within a relative tolerance), as COLMAP's and OpenMVS's fusion
+//! do. Kept points carry the reference pixel's colour and a normal from
+//! the depth map's local gradient (turned towards the camera); the union
+//! over all views is then thinned on a voxel grid.
+
+use nalgebra::{Point3, Vector3};
+use rayon::prelude::*;
+
+use super::input::View;
+use super::mvs::DepthMap;
+use crate::cloud::{CloudError, PointCloud, voxel};
+
+/// Fusion settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FusionParams {
+    /// Two depths agree when they differ by less than this fraction.
+    pub relative_tolerance: f64,
+    /// Neighbour views that must agree for a point to be kept.
+    pub min_consistent: usize,
+    /// Voxel size of the final thinning, metres (0 = none).
+    pub voxel_m: f64,
+}
+
+impl Default for FusionParams {
+    fn default() -> Self {
+        FusionParams { relative_tolerance: 0.005, min_consistent: 2, voxel_m: 0.0 }
+    }
+}
+
+fn back_project(view: &View, map: &DepthMap, x: usize, y: usize) -> Option<Point3<f64>> {
+    let depth = f64::from(*map.depth_m.get(y * map.width + x)?);
+    (depth > 0.0).then(|| {
+        let camera = view.camera.ray(x as f64 + 0.5, y as f64 + 0.5) * depth;
+        view.camera_from_world.inverse() * Point3::from(camera)
+    })
+}
+
+/// Whether view `n`'s depth map saw a surface where `world` is.
+fn agrees(view: &View, map: &DepthMap, world: &Point3<f64>, tolerance: f64) -> bool {
+    let p = view.camera_from_world * world;
+    if p.z <= 0.0 {
+        return false;
+    }
+    let pixel = view.camera.project(&p.coords);
+    let (x, y) = (pixel.x.floor(), pixel.y.floor());
+    if x < 0.0 || y < 0.0 || x >= map.width as f64 || y >= map.height as f64 {
+        return false;
+    }
+    let depth = f64::from(map.depth_m[y as usize * map.width + x as usize]);
+    depth > 0.0 && (depth - p.z).abs() < tolerance * p.z
+}
+
+/// One view's kept points: positions, normals, colours.
+type FusedPoints = (Vec<Point3<f64>>, Vec<Vector3<f64>>, Vec<[u8; 3]>);
+
+/// The fused cloud of `maps` (one per view, in view order).
+pub fn fuse(views: &[View], maps: &[DepthMap], params: &FusionParams) -> Result<PointCloud, CloudError> {
+    let per_view: Vec<FusedPoints> = (0..views.len())
+        .into_par_iter()
+        .map(|r| {
+            let (view, map) = (&views[r], &maps[r]);
+            let (mut positions, mut normals, mut colors) = (Vec::new(), Vec::new(), Vec::new());
+            let centre = view.centre();
+            for y in 1..map.height.saturating_sub(1) {
+                for x in 1..map.width.saturating_sub(1) {
+                    let Some(point) = back_project(view, map, x, y) else { continue };
+                    let consistent = map
+                        .neighbours
+                        .iter()
+                        .filter(|&&n| agrees(&views[n], &maps[n], &point, params.relative_tolerance))
+                        .count();
+                    if consistent < params.min_consistent.min(map.neighbours.len()).max(1) {
+                        continue;
+                    }
+                    let (Some(right), Some(down)) =
+                        (back_project(view, map, x + 1, y), back_project(view, map, x, y + 1))
+                    else {
+                        continue;
+                    };
+                    let normal = (right - point).cross(&(down - point));
+                    let Some(mut normal) = normal.try_normalize(1e-12) else { continue };
+                    if normal.dot(&(centre - point.coords)) < 0.0 {
+                        normal = -normal;
+                    }
+                    positions.push(point);
+                    normals.push(normal);
+                    colors.push(view.rgb[y * map.width + x]);
+                }
+            }
+            (positions, normals, colors)
+        })
+        .collect();
+    let (mut positions, mut normals, mut colors) = (Vec::new(), Vec::new(), Vec::new());
+    for (p, n, c) in per_view {
+        positions.extend(p);
+        normals.extend(n);
+        colors.extend(c);
+    }
+    let cloud = PointCloud::new(positions).with_normals(normals)?.with_colors(colors)?;
+    if params.voxel_m > 0.0 && !cloud.positions.is_empty() {
+        voxel::downsample(&cloud, params.voxel_m)
+    } else {
+        Ok(cloud)
+    }
+}

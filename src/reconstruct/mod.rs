@@ -1,0 +1,162 @@
+//! Embedded reconstruction: a dense, coloured point cloud with normals from
+//! a capture's images and poses (any nerfstudio-style `transforms.json`).
+//!
+//! The `mvs` backend is the geometric path: plane-sweep multi-view stereo
+//! per view ([`mvs`]), fused by geometric consistency ([`fusion`]), cropped
+//! to the scene volume ([`bounds`]), outliers removed. The radiance-field,
+//! hybrid and nerfstudio backends of issue 7 are not built yet.
+
+pub mod bounds;
+pub mod evaluate;
+pub mod fusion;
+pub mod input;
+pub mod mvs;
+
+use std::path::Path;
+use std::time::Instant;
+
+use serde::Serialize;
+
+use crate::cloud::{CloudError, PointCloud, filter};
+use bounds::Bounds;
+use fusion::FusionParams;
+use input::InputError;
+use mvs::MvsParams;
+
+/// Speed against detail.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Preset {
+    /// Images at most 320 px, 48 depth planes.
+    Fast,
+    /// Images at most 640 px, 96 depth planes.
+    Standard,
+    /// Images at most 1024 px, 160 depth planes, more neighbours.
+    High,
+}
+
+impl Preset {
+    /// Longest image side, pixels.
+    pub fn max_side_px(self) -> u32 {
+        match self {
+            Preset::Fast => 320,
+            Preset::Standard => 640,
+            Preset::High => 1024,
+        }
+    }
+
+    /// The plane-sweep settings.
+    pub fn mvs(self) -> MvsParams {
+        let base = MvsParams::default();
+        match self {
+            Preset::Fast => MvsParams { depth_planes: 48, window_radius: 2, ..base },
+            Preset::Standard => base,
+            Preset::High => MvsParams { depth_planes: 160, neighbours: 6, best_of: 3, ..base },
+        }
+    }
+}
+
+/// Where the scene volume comes from.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum BoundsSource {
+    /// Given (a structure spec or explicit corners).
+    Given(Bounds),
+    /// From the cameras' common view point.
+    Cameras,
+}
+
+/// What a reconstruction needs besides the capture.
+#[derive(Debug, Clone, Copy)]
+pub struct ReconstructOptions {
+    /// Speed against detail.
+    pub preset: Preset,
+    /// The scene volume.
+    pub bounds: BoundsSource,
+}
+
+/// Seconds per stage.
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct StageTimes {
+    /// Reading and undistorting the images.
+    pub read_s: f64,
+    /// Depth maps.
+    pub depth_s: f64,
+    /// Fusion, thinning and outlier removal.
+    pub fuse_s: f64,
+}
+
+/// The result.
+#[derive(Debug)]
+pub struct Reconstruction {
+    /// The cloud, in the capture's world frame.
+    pub cloud: PointCloud,
+    /// The volume used.
+    pub bounds: Bounds,
+    /// Views used.
+    pub views: usize,
+    /// Frames skipped, with reasons.
+    pub skipped: Vec<(String, String)>,
+    /// Seconds per stage.
+    pub times: StageTimes,
+}
+
+/// Why a reconstruction failed.
+#[derive(Debug, thiserror::Error)]
+pub enum ReconstructError {
+    /// The capture cannot be read.
+    #[error(transparent)]
+    Input(#[from] InputError),
+    /// The cameras give no volume (e.g. all looking the same way) and none was given.
+    #[error("{0}: the cameras share no view point (a nadir survey?): give the volume with --spec or --bounds")]
+    NoBounds(String),
+    /// Too few views to match.
+    #[error("{path}: {views} usable view(s); multi-view stereo needs at least 3")]
+    TooFewViews {
+        /// transforms.json.
+        path: String,
+        /// How many.
+        views: usize,
+    },
+    /// The reconstruction found nothing.
+    #[error("{0}: no surface was found (no view pair matched inside the volume)")]
+    Empty(String),
+    /// A cloud operation failed.
+    #[error(transparent)]
+    Cloud(#[from] CloudError),
+}
+
+/// Reconstructs the capture in `dir` with the `mvs` backend.
+pub fn reconstruct_mvs(dir: &Path, options: &ReconstructOptions) -> Result<Reconstruction, ReconstructError> {
+    let started = Instant::now();
+    let capture = input::read_capture(dir, options.preset.max_side_px())?;
+    let path = capture.transforms_path.display().to_string();
+    let read_s = started.elapsed().as_secs_f64();
+    if capture.views.len() < 3 {
+        return Err(ReconstructError::TooFewViews { path, views: capture.views.len() });
+    }
+    let bounds = match options.bounds {
+        BoundsSource::Given(b) => b,
+        BoundsSource::Cameras => {
+            bounds::from_cameras(&capture.views, 0.5).ok_or_else(|| ReconstructError::NoBounds(path.clone()))?
+        }
+    };
+    let started = Instant::now();
+    let params = options.preset.mvs();
+    let maps = mvs::depth_maps(&capture.views, &bounds, &params);
+    let depth_s = started.elapsed().as_secs_f64();
+    let started = Instant::now();
+    let fusion = FusionParams { voxel_m: bounds.diagonal_m() / 1500.0, ..FusionParams::default() };
+    let fused = fusion::fuse(&capture.views, &maps, &fusion)?;
+    if fused.len() < 10 {
+        return Err(ReconstructError::Empty(path));
+    }
+    let cloud = filter::remove_statistical_outliers(&fused, 16, 2.5)?;
+    let fuse_s = started.elapsed().as_secs_f64();
+    Ok(Reconstruction {
+        cloud,
+        bounds,
+        views: capture.views.len(),
+        skipped: capture.skipped,
+        times: StageTimes { read_s, depth_s, fuse_s },
+    })
+}

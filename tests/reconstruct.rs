@@ -1,0 +1,94 @@
+//! `reconstruct` (the `mvs` backend) on exact-pose captures the simulator
+//! renders: the cloud lies on the truth mesh and covers what the cameras
+//! saw; the `twinspect reconstruct` binary writes a PLY other tools read;
+//! a capture with nothing usable fails naming the file.
+
+use std::path::Path;
+
+use nalgebra::{Point3, Vector3};
+use twinspect::cloud::Aabb;
+use twinspect::reconstruct::{self, BoundsSource, Preset, ReconstructOptions, evaluate};
+use twinspect_sim::world::{CameraIntrinsics, Scene, Variant, synthetic};
+
+/// Renders `views` exact-pose frames of `scene` at `width` × `height` into `dir`;
+/// returns the visible truth samples.
+fn capture(scene: &Scene, views: usize, width: u32, height: u32, dir: &Path) -> Vec<Point3<f64>> {
+    let intrinsics = CameraIntrinsics::sim_at(width, height);
+    let poses = synthetic::orbit_poses(scene, &intrinsics, views);
+    synthetic::write_capture(scene, &intrinsics, &poses, dir).unwrap();
+    synthetic::visible_surface_samples(scene, &intrinsics, &poses, 200_000, 2, 7)
+}
+
+fn structure_bounds(scene: &Scene) -> Aabb {
+    let (min, max) = scene.bounds();
+    let margin = 0.05 * (max - min).norm();
+    Aabb { min: Point3::new(min.x - margin, min.y - margin, min.z.max(0.0) + 0.02), max: max + Vector3::repeat(margin) }
+}
+
+#[test]
+fn multi_view_stereo_of_the_tower_lies_on_the_truth_mesh_and_covers_what_the_cameras_saw() {
+    let scene = Scene::builtin("tower", Variant::Reference).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let truth = capture(&scene, 36, 240, 180, dir.path());
+    let bounds = structure_bounds(&scene);
+    let options = ReconstructOptions { preset: Preset::Standard, bounds: BoundsSource::Given(bounds) };
+    let result = reconstruct::reconstruct_mvs(dir.path(), &options).unwrap();
+    let diagonal_m = bounds.diagonal_m();
+    let score = evaluate::score(&result.cloud.positions, &truth, 0.01 * diagonal_m).unwrap();
+    println!(
+        "tower, 36 views 240×180: {} points; accuracy {:.3} % of the diagonal, completeness {:.3} %, \
+         precision {:.3}, recall {:.3}, F {:.3}; read {:.1} s, depth {:.1} s, fusion {:.1} s",
+        result.cloud.len(),
+        100.0 * score.accuracy_mean_m / diagonal_m,
+        100.0 * score.completeness_mean_m / diagonal_m,
+        score.precision,
+        score.recall,
+        score.f_score,
+        result.times.read_s,
+        result.times.depth_s,
+        result.times.fuse_s
+    );
+    assert!(result.cloud.normals.is_some() && result.cloud.colors.is_some());
+    // At 240 × 180 px the lattice's members are 1–3 px wide; these bounds
+    // sit under what this capture gives (accuracy 0.52 %, F 0.92), and the
+    // issue's targets are measured by benches/reconstruct.rs at 320 × 240.
+    assert!(score.accuracy_mean_m <= 0.007 * diagonal_m, "{score:?}");
+    assert!(score.f_score >= 0.88, "{score:?}");
+}
+
+#[test]
+fn the_reconstruct_command_writes_a_ply_and_refuses_a_capture_with_no_usable_frame() {
+    let scene = Scene::builtin("dog", Variant::Reference).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    capture(&scene, 18, 160, 120, dir.path());
+    let out = dir.path().join("dog.ply");
+    let b = structure_bounds(&scene);
+    let bounds = format!("{},{},{},{},{},{}", b.min.x, b.min.y, b.min.z, b.max.x, b.max.y, b.max.z);
+    let status = std::process::Command::new(env!("CARGO_BIN_EXE_twinspect"))
+        .args(["--quiet", "reconstruct"])
+        .arg(dir.path())
+        .args(["--out"])
+        .arg(&out)
+        .args(["--preset", "fast", "--bounds", &bounds])
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let cloud = twinspect::cloud::ply::read(&out).unwrap();
+    assert!(cloud.len() > 1000, "{} points", cloud.len());
+    assert!(cloud.positions.iter().all(|p| b.contains(p)), "points outside the volume");
+
+    // Every image gone: the command fails naming transforms.json, writes nothing.
+    std::fs::remove_dir_all(dir.path().join("images")).unwrap();
+    let empty_out = dir.path().join("none.ply");
+    let output = std::process::Command::new(env!("CARGO_BIN_EXE_twinspect"))
+        .args(["--quiet", "reconstruct"])
+        .arg(dir.path())
+        .arg("--out")
+        .arg(&empty_out)
+        .output()
+        .unwrap();
+    assert!(!output.status.success());
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(stderr.contains("transforms.json") && stderr.contains("no usable frame"), "{stderr}");
+    assert!(!empty_out.exists());
+}
