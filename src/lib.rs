@@ -23,6 +23,10 @@
 //!     ways (nearest and normal-projected), the noise-derived threshold,
 //!     grid-DBSCAN defects (missing, added, displaced, deformed) and metrics
 //!     against ground truth.
+//!   * [`reconstruct`] — a dense cloud from a capture's images and poses:
+//!     the nerfstudio `transforms.json` reader (with undistortion), the
+//!     scene volume, plane-sweep multi-view stereo, depth-map fusion and
+//!     DTU-style scoring. (Its reader touches files; the rest is pure.)
 //! * **L1 protocol engines and L2 drivers**
 //!   * [`link`] — the MAVLink link layer: framing and signing, the I/O-free
 //!     microservice engines (heartbeat, command, mission transfer,

@@ -92,3 +92,26 @@ fn the_reconstruct_command_writes_a_ply_and_refuses_a_capture_with_no_usable_fra
     assert!(stderr.contains("transforms.json") && stderr.contains("no usable frame"), "{stderr}");
     assert!(!empty_out.exists());
 }
+
+#[test]
+fn the_real_fox_capture_is_read_undistorted_and_reconstructed_inside_its_cameras_common_view() {
+    // instant-ngp's fox: 67 phone photos, intrinsics at the top level,
+    // OPENCV distortion, no camera_model key, OpenGL camera-to-world.
+    let dir = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/data/nerf-fox");
+    let capture = reconstruct::input::read_capture(&dir, 320).unwrap();
+    assert_eq!((capture.views.len(), capture.skipped.len()), (67, 0), "{:?}", capture.skipped);
+    let camera = capture.views[0].camera;
+    assert_eq!((camera.width_px, camera.height_px), (180, 320));
+    assert!((camera.fx_px - 1375.52 / 6.0).abs() < 1e-6, "{camera:?}");
+    let options = ReconstructOptions { preset: Preset::Fast, bounds: BoundsSource::Cameras };
+    let result = reconstruct::reconstruct_mvs(&dir, &options).unwrap();
+    println!(
+        "fox: {} points from {} views in a {:.2}-unit volume (depth {:.1} s)",
+        result.cloud.len(),
+        result.views,
+        result.bounds.diagonal_m(),
+        result.times.depth_s
+    );
+    assert!(result.cloud.len() > 5_000, "{} points", result.cloud.len());
+    assert!(result.cloud.positions.iter().all(|p| result.bounds.contains(p)));
+}

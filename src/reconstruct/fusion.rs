@@ -37,19 +37,35 @@ fn back_project(view: &View, map: &DepthMap, x: usize, y: usize) -> Option<Point
     })
 }
 
-/// Whether view `n`'s depth map saw a surface where `world` is.
-fn agrees(view: &View, map: &DepthMap, world: &Point3<f64>, tolerance: f64) -> bool {
-    let p = view.camera_from_world * world;
+/// Whether a neighbour's depth map saw a surface where `world` is: its
+/// depth there agrees within the tolerance, and its own point there
+/// projects back within a pixel of `pixel` in the reference view (the
+/// forward-backward check of COLMAP's fusion, which depth alone misses at
+/// silhouettes, where a ray grazes the surface).
+fn agrees(
+    reference: &View,
+    pixel: (f64, f64),
+    neighbour: &View,
+    map: &DepthMap,
+    world: &Point3<f64>,
+    tolerance: f64,
+) -> bool {
+    let p = neighbour.camera_from_world * world;
     if p.z <= 0.0 {
         return false;
     }
-    let pixel = view.camera.project(&p.coords);
-    let (x, y) = (pixel.x.floor(), pixel.y.floor());
+    let projected = neighbour.camera.project(&p.coords);
+    let (x, y) = (projected.x.floor(), projected.y.floor());
     if x < 0.0 || y < 0.0 || x >= map.width as f64 || y >= map.height as f64 {
         return false;
     }
     let depth = f64::from(map.depth_m[y as usize * map.width + x as usize]);
-    depth > 0.0 && (depth - p.z).abs() < tolerance * p.z
+    if !(depth > 0.0 && (depth - p.z).abs() < tolerance * p.z) {
+        return false;
+    }
+    let Some(theirs) = back_project(neighbour, map, x as usize, y as usize) else { return false };
+    let back = reference.camera.project(&(reference.camera_from_world * theirs).coords);
+    (back.x - pixel.0).hypot(back.y - pixel.1) < 1.0
 }
 
 /// One view's kept points: positions, normals, colours.
@@ -69,7 +85,10 @@ pub fn fuse(views: &[View], maps: &[DepthMap], params: &FusionParams) -> Result<
                     let consistent = map
                         .neighbours
                         .iter()
-                        .filter(|&&n| agrees(&views[n], &maps[n], &point, params.relative_tolerance))
+                        .filter(|&&n| {
+                            let pixel = (x as f64 + 0.5, y as f64 + 0.5);
+                            agrees(view, pixel, &views[n], &maps[n], &point, params.relative_tolerance)
+                        })
                         .count();
                     if consistent < params.min_consistent.min(map.neighbours.len()).max(1) {
                         continue;

@@ -206,9 +206,12 @@ pub fn depth_map(views: &[View], r: usize, bounds: &Bounds, params: &MvsParams) 
     let pixels = w * h;
     let mut volume = vec![f32::NEG_INFINITY; planes * pixels];
     let mut scores = vec![vec![f32::NEG_INFINITY; pixels]; neighbours.len()];
-    let (mut j, mut jj, mut ij, mut valid) =
-        (vec![0.0f32; pixels], vec![0.0f32; pixels], vec![0.0f32; pixels], vec![0.0f32; pixels]);
-    let (mut sum_j, mut sum_jj, mut sum_ij, mut sum_valid) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (mut j, mut jj, mut ij) = (vec![0.0f32; pixels], vec![0.0f32; pixels], vec![0.0f32; pixels]);
+    let mut inside = vec![false; pixels];
+    let (mut sum_j, mut sum_jj, mut sum_ij) = (Vec::new(), Vec::new(), Vec::new());
+    // A window is whole in the neighbour when its warped centre is this far
+    // inside (neighbours see the surface at a similar scale, at most ~2×).
+    let margin = (2 * params.window_radius + 1) as f32;
     for k in 0..planes {
         let inverse_depth = inverse(k as f64);
         for (slot, (&n, (a, b))) in neighbours.iter().zip(&warps).enumerate() {
@@ -221,34 +224,24 @@ pub fn depth_map(views: &[View], r: usize, bounds: &Bounds, params: &MvsParams) 
                 for x in 0..w {
                     let q = row_start + step * x as f64;
                     let index = y * w + x;
-                    let sample = if q.z > 1e-9 {
-                        bilinear(&neighbour.gray, nw, nh, (q.x / q.z - 0.5) as f32, (q.y / q.z - 0.5) as f32)
-                    } else {
-                        None
-                    };
-                    match sample {
-                        Some(value) => {
-                            j[index] = value;
-                            jj[index] = value * value;
-                            ij[index] = value * i_image[index];
-                            valid[index] = 1.0;
-                        }
-                        None => {
-                            j[index] = 0.0;
-                            jj[index] = 0.0;
-                            ij[index] = 0.0;
-                            valid[index] = 0.0;
-                        }
-                    }
+                    let (sx, sy) =
+                        if q.z > 1e-9 { ((q.x / q.z - 0.5) as f32, (q.y / q.z - 0.5) as f32) } else { (-1e9, -1e9) };
+                    inside[index] = sx >= margin
+                        && sy >= margin
+                        && sx <= nw as f32 - 1.0 - margin
+                        && sy <= nh as f32 - 1.0 - margin;
+                    let value = bilinear(&neighbour.gray, nw, nh, sx, sy).unwrap_or(0.0);
+                    j[index] = value;
+                    jj[index] = value * value;
+                    ij[index] = value * i_image[index];
                 }
             }
             box_filter(&j, w, h, params.window_radius, &mut scratch, &mut sum_j);
             box_filter(&jj, w, h, params.window_radius, &mut scratch, &mut sum_jj);
             box_filter(&ij, w, h, params.window_radius, &mut scratch, &mut sum_ij);
-            box_filter(&valid, w, h, params.window_radius, &mut scratch, &mut sum_valid);
             let out = &mut scores[slot];
             for index in 0..pixels {
-                out[index] = if sum_valid[index] < window - 0.5 || std_i[index] < params.min_texture {
+                out[index] = if !inside[index] || std_i[index] < params.min_texture {
                     f32::NEG_INFINITY
                 } else {
                     let mean_j = sum_j[index] / window;
@@ -265,10 +258,12 @@ pub fn depth_map(views: &[View], r: usize, bounds: &Bounds, params: &MvsParams) 
         for (index, slot) in plane.iter_mut().enumerate() {
             top.iter_mut().for_each(|t| *t = f32::NEG_INFINITY);
             for s in &scores {
-                let v = s[index];
-                if v > top[best_of - 1] {
-                    top[best_of - 1] = v;
-                    top.sort_by(|a, b| b.total_cmp(a));
+                // Insertion into the descending top list.
+                let mut v = s[index];
+                for t in top.iter_mut() {
+                    if v > *t {
+                        std::mem::swap(&mut v, t);
+                    }
                 }
             }
             *slot =
