@@ -4,7 +4,8 @@
 //! the truth mesh — mean distance as a percentage of the bounding-box
 //! diagonal (accuracy and completeness) and the F-score at 1 % of it.
 //!
-//! `cargo bench --bench reconstruct [-- --views N --width W --height H --scenes tower,dog,chair]`
+//! `cargo bench --bench reconstruct [-- --views N --width W --height H --scenes tower,dog,chair]
+//! [--neighbours N --planes N --best-of N]` (the last three override the standard preset)
 //!
 //! Figures are wall-clock on this machine, printed, not asserted; peak
 //! memory is the process's high-water mark after each scene.
@@ -53,7 +54,16 @@ fn main() -> Result<(), Box<dyn Error>> {
             max: max + Vector3::repeat(margin),
         };
         let started = std::time::Instant::now();
-        let options = ReconstructOptions { preset: Preset::Standard, bounds: BoundsSource::Given(bounds) };
+        let mut options = ReconstructOptions::new(Preset::Standard, BoundsSource::Given(bounds));
+        if let Some(n) = argument("--neighbours") {
+            options.mvs.neighbours = n.parse()?;
+        }
+        if let Some(n) = argument("--planes") {
+            options.mvs.depth_planes = n.parse()?;
+        }
+        if let Some(n) = argument("--best-of") {
+            options.mvs.best_of = n.parse()?;
+        }
         let result = reconstruct::reconstruct_mvs(dir.path(), &options)?;
         let total_s = started.elapsed().as_secs_f64();
         // The truth's bounding box, as the issue measures against.

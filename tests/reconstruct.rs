@@ -31,7 +31,7 @@ fn multi_view_stereo_of_the_tower_lies_on_the_truth_mesh_and_covers_what_the_cam
     let dir = tempfile::tempdir().unwrap();
     let truth = capture(&scene, 36, 240, 180, dir.path());
     let bounds = structure_bounds(&scene);
-    let options = ReconstructOptions { preset: Preset::Standard, bounds: BoundsSource::Given(bounds) };
+    let options = ReconstructOptions::new(Preset::Standard, BoundsSource::Given(bounds));
     let result = reconstruct::reconstruct_mvs(dir.path(), &options).unwrap();
     let diagonal_m = bounds.diagonal_m();
     let score = evaluate::score(&result.cloud.positions, &truth, 0.01 * diagonal_m).unwrap();
@@ -50,7 +50,7 @@ fn multi_view_stereo_of_the_tower_lies_on_the_truth_mesh_and_covers_what_the_cam
     );
     assert!(result.cloud.normals.is_some() && result.cloud.colors.is_some());
     // At 240 × 180 px the lattice's members are 1–3 px wide; these bounds
-    // sit under what this capture gives (accuracy 0.52 %, F 0.92), and the
+    // sit under what this capture gives (accuracy 0.50 %, F 0.92), and the
     // issue's targets are measured by benches/reconstruct.rs at 320 × 240.
     assert!(score.accuracy_mean_m <= 0.007 * diagonal_m, "{score:?}");
     assert!(score.f_score >= 0.88, "{score:?}");
@@ -103,7 +103,7 @@ fn the_real_fox_capture_is_read_undistorted_and_reconstructed_inside_its_cameras
     let camera = capture.views[0].camera;
     assert_eq!((camera.width_px, camera.height_px), (180, 320));
     assert!((camera.fx_px - 1375.52 / 6.0).abs() < 1e-6, "{camera:?}");
-    let options = ReconstructOptions { preset: Preset::Fast, bounds: BoundsSource::Cameras };
+    let options = ReconstructOptions::new(Preset::Fast, BoundsSource::Cameras);
     let result = reconstruct::reconstruct_mvs(&dir, &options).unwrap();
     println!(
         "fox: {} points from {} views in a {:.2}-unit volume (depth {:.1} s)",

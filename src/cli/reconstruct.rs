@@ -60,7 +60,7 @@ pub fn run(args: &ReconstructArgs) -> anyhow::Result<()> {
         (None, Some(b)) => BoundsSource::Given(b),
         (None, None) => BoundsSource::Cameras,
     };
-    let options = ReconstructOptions { preset: args.preset, bounds };
+    let options = ReconstructOptions::new(args.preset, bounds);
     let Backend::Mvs = args.backend;
     let result = reconstruct::reconstruct_mvs(&args.capture_dir, &options)?;
     for (frame, reason) in &result.skipped {

@@ -68,10 +68,19 @@ pub enum BoundsSource {
 /// What a reconstruction needs besides the capture.
 #[derive(Debug, Clone, Copy)]
 pub struct ReconstructOptions {
-    /// Speed against detail.
-    pub preset: Preset,
+    /// Longest image side, pixels (larger images are scaled down).
+    pub max_side_px: u32,
+    /// The plane sweep.
+    pub mvs: MvsParams,
     /// The scene volume.
     pub bounds: BoundsSource,
+}
+
+impl ReconstructOptions {
+    /// The settings of `preset` over `bounds`.
+    pub fn new(preset: Preset, bounds: BoundsSource) -> Self {
+        ReconstructOptions { max_side_px: preset.max_side_px(), mvs: preset.mvs(), bounds }
+    }
 }
 
 /// Seconds per stage.
@@ -128,7 +137,7 @@ pub enum ReconstructError {
 /// Reconstructs the capture in `dir` with the `mvs` backend.
 pub fn reconstruct_mvs(dir: &Path, options: &ReconstructOptions) -> Result<Reconstruction, ReconstructError> {
     let started = Instant::now();
-    let capture = input::read_capture(dir, options.preset.max_side_px())?;
+    let capture = input::read_capture(dir, options.max_side_px)?;
     let path = capture.transforms_path.display().to_string();
     let read_s = started.elapsed().as_secs_f64();
     if capture.views.len() < 3 {
@@ -141,8 +150,7 @@ pub fn reconstruct_mvs(dir: &Path, options: &ReconstructOptions) -> Result<Recon
         }
     };
     let started = Instant::now();
-    let params = options.preset.mvs();
-    let maps = mvs::depth_maps(&capture.views, &bounds, &params);
+    let maps = mvs::depth_maps(&capture.views, &bounds, &options.mvs);
     let depth_s = started.elapsed().as_secs_f64();
     let started = Instant::now();
     let fusion = FusionParams { voxel_m: bounds.diagonal_m() / 1500.0, ..FusionParams::default() };

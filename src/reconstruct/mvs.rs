@@ -48,7 +48,7 @@ impl Default for MvsParams {
     fn default() -> Self {
         MvsParams {
             depth_planes: 96,
-            neighbours: 6,
+            neighbours: 4,
             best_of: 2,
             window_radius: 2,
             min_score: 0.4,
