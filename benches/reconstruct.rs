@@ -12,7 +12,6 @@
 
 use std::error::Error;
 
-use nalgebra::{Point3, Vector3};
 use twinspect::cloud::Aabb;
 use twinspect::reconstruct::{self, BoundsSource, Preset, ReconstructOptions, evaluate};
 use twinspect_sim::world::{CameraIntrinsics, Scene, Variant, synthetic};
@@ -48,11 +47,9 @@ fn main() -> Result<(), Box<dyn Error>> {
         synthetic::write_capture(&scene, &intrinsics, &poses, dir.path())?;
         let truth = synthetic::visible_surface_samples(&scene, &intrinsics, &poses, 400_000, 2, 7);
         let (min, max) = scene.bounds();
-        let margin = 0.05 * (max - min).norm();
-        let bounds = Aabb {
-            min: Point3::new(min.x - margin, min.y - margin, min.z.max(0.0) + reconstruct::bounds::GROUND_CLEARANCE_M),
-            max: max + Vector3::repeat(margin),
-        };
+        let (volume_min, volume_max) =
+            synthetic::structure_volume(&scene, 0.05, reconstruct::bounds::GROUND_CLEARANCE_M);
+        let bounds = Aabb { min: volume_min, max: volume_max };
         let started = std::time::Instant::now();
         let mut options = ReconstructOptions::new(Preset::Standard, BoundsSource::Given(bounds));
         if let Some(n) = argument("--neighbours") {

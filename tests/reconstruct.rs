@@ -5,7 +5,7 @@
 
 use std::path::Path;
 
-use nalgebra::{Point3, Vector3};
+use nalgebra::Point3;
 use twinspect::cloud::Aabb;
 use twinspect::reconstruct::{self, BoundsSource, Preset, ReconstructOptions, evaluate};
 use twinspect_sim::world::{CameraIntrinsics, Scene, Variant, synthetic};
@@ -20,9 +20,8 @@ fn capture(scene: &Scene, views: usize, width: u32, height: u32, dir: &Path) -> 
 }
 
 fn structure_bounds(scene: &Scene) -> Aabb {
-    let (min, max) = scene.bounds();
-    let margin = 0.05 * (max - min).norm();
-    Aabb { min: Point3::new(min.x - margin, min.y - margin, min.z.max(0.0) + 0.02), max: max + Vector3::repeat(margin) }
+    let (min, max) = synthetic::structure_volume(scene, 0.05, reconstruct::bounds::GROUND_CLEARANCE_M);
+    Aabb { min, max }
 }
 
 #[test]

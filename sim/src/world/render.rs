@@ -218,16 +218,21 @@ pub fn world_from_camera_looking_at(eye: &Point3<f64>, target: &Point3<f64>) -> 
     Some(Isometry3::from_parts(nalgebra::Translation3::from(eye.coords), rotation.into()))
 }
 
+/// The structure's bounding-sphere centre and radius, metres, and the
+/// camera's half field of view across the shorter image side, radians.
+pub fn framing(scene: &Scene, intrinsics: &CameraIntrinsics) -> (Point3<f64>, f64, f64) {
+    let (min, max) = scene.bounds();
+    let half_fov =
+        (f64::from(intrinsics.height_px.min(intrinsics.width_px)) / 2.0 / intrinsics.fy_px.max(intrinsics.fx_px))
+            .atan();
+    (nalgebra::center(&min, &max), (max - min).norm() / 2.0, half_fov)
+}
+
 /// A pose on an orbit about the structure that frames it: at the height of
 /// its centre, `azimuth_deg` clockwise from north as seen from the centre,
 /// far enough that its bounding sphere fills ~80 % of the shorter image side.
 pub fn orbit_pose(scene: &Scene, intrinsics: &CameraIntrinsics, azimuth_deg: f64) -> Option<Isometry3<f64>> {
-    let (min, max) = scene.bounds();
-    let centre = nalgebra::center(&min, &max);
-    let radius_m = (max - min).norm() / 2.0;
-    let half_fov =
-        (f64::from(intrinsics.height_px.min(intrinsics.width_px)) / 2.0 / intrinsics.fy_px.max(intrinsics.fx_px))
-            .atan();
+    let (centre, radius_m, half_fov) = framing(scene, intrinsics);
     let distance_m = radius_m / (0.8 * half_fov).tan().max(1e-6);
     let az = azimuth_deg.to_radians();
     let eye = centre + Vector3::new(az.sin(), az.cos(), 0.25) * distance_m;

@@ -11,7 +11,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde_json::json;
 
-use super::render::{RenderOptions, world_from_camera_looking_at};
+use super::render::{RenderOptions, framing, world_from_camera_looking_at};
 use super::{CameraIntrinsics, Scene};
 
 /// Ring elevations above the structure's centre, degrees.
@@ -20,12 +20,7 @@ const ELEVATIONS_DEG: [f64; 3] = [12.0, 32.0, 55.0];
 /// `count` camera poses (OpenCV axes) on three rings about the structure,
 /// far enough that its bounding sphere fills most of the shorter image side.
 pub fn orbit_poses(scene: &Scene, intrinsics: &CameraIntrinsics, count: usize) -> Vec<Isometry3<f64>> {
-    let (min, max) = scene.bounds();
-    let centre = nalgebra::center(&min, &max);
-    let radius_m = (max - min).norm() / 2.0;
-    let half_fov =
-        (f64::from(intrinsics.height_px.min(intrinsics.width_px)) / 2.0 / intrinsics.fy_px.max(intrinsics.fx_px))
-            .atan();
+    let (centre, radius_m, half_fov) = framing(scene, intrinsics);
     let distance_m = radius_m / (0.9 * half_fov).sin();
     let per_ring = count.div_ceil(ELEVATIONS_DEG.len());
     let mut poses = Vec::with_capacity(count);
@@ -44,6 +39,15 @@ pub fn orbit_poses(scene: &Scene, intrinsics: &CameraIntrinsics, count: usize) -
         }
     }
     poses
+}
+
+/// The structure's volume for reconstructing it: its bounding box grown
+/// by `margin_fraction` of the diagonal, from `ground_clearance_m` above
+/// the ground (which is not the structure).
+pub fn structure_volume(scene: &Scene, margin_fraction: f64, ground_clearance_m: f64) -> (Point3<f64>, Point3<f64>) {
+    let (min, max) = scene.bounds();
+    let margin = margin_fraction * (max - min).norm();
+    (Point3::new(min.x - margin, min.y - margin, min.z.max(0.0) + ground_clearance_m), max + Vector3::repeat(margin))
 }
 
 /// Renders `poses` and writes `images/NNNN.png` and `transforms.json` into `dir`.
