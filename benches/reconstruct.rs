@@ -61,7 +61,7 @@ fn main() -> Result<(), Box<dyn Error>> {
         if let Some(n) = argument("--best-of") {
             options.mvs.best_of = n.parse()?;
         }
-        let result = reconstruct::reconstruct_mvs(dir.path(), &options)?;
+        let result = reconstruct::reconstruct_mvs(dir.path(), &options, &reconstruct::Silent)?;
         let total_s = started.elapsed().as_secs_f64();
         // The truth's bounding box, as the issue measures against.
         let diagonal_m = (max - min).norm();

@@ -149,6 +149,8 @@ fn assert_complete(summary: &FlightSummary, plan: &MissionPlan, out: &Path) {
         serde_json::from_str(&std::fs::read_to_string(out.join("transforms.json")).unwrap()).unwrap();
     let frames = transforms["frames"].as_array().unwrap();
     assert_eq!(frames.len(), expected.len());
+    // The structure's volume, for reconstruction.
+    assert_eq!(transforms["scene_box_enu_m"].as_array().map(Vec::len), Some(2), "{}", transforms["scene_box_enu_m"]);
     for f in frames {
         assert!(out.join(f["file_path"].as_str().unwrap()).exists(), "{f}");
     }

@@ -31,7 +31,7 @@ fn multi_view_stereo_of_the_tower_lies_on_the_truth_mesh_and_covers_what_the_cam
     let truth = capture(&scene, 36, 240, 180, dir.path());
     let bounds = structure_bounds(&scene);
     let options = ReconstructOptions::new(Preset::Standard, BoundsSource::Given(bounds));
-    let result = reconstruct::reconstruct_mvs(dir.path(), &options).unwrap();
+    let result = reconstruct::reconstruct_mvs(dir.path(), &options, &reconstruct::Silent).unwrap();
     let diagonal_m = bounds.diagonal_m();
     let score = evaluate::score(&result.cloud.positions, &truth, 0.01 * diagonal_m).unwrap();
     println!(
@@ -102,8 +102,8 @@ fn the_real_fox_capture_is_read_undistorted_and_reconstructed_inside_its_cameras
     let camera = capture.views[0].camera;
     assert_eq!((camera.width_px, camera.height_px), (180, 320));
     assert!((camera.fx_px - 1375.52 / 6.0).abs() < 1e-6, "{camera:?}");
-    let options = ReconstructOptions::new(Preset::Fast, BoundsSource::Cameras);
-    let result = reconstruct::reconstruct_mvs(&dir, &options).unwrap();
+    let options = ReconstructOptions::new(Preset::Fast, BoundsSource::Auto);
+    let result = reconstruct::reconstruct_mvs(&dir, &options, &reconstruct::Silent).unwrap();
     println!(
         "fox: {} points from {} views in a {:.2}-unit volume (depth {:.1} s)",
         result.cloud.len(),
@@ -113,4 +113,34 @@ fn the_real_fox_capture_is_read_undistorted_and_reconstructed_inside_its_cameras
     );
     assert!(result.cloud.len() > 5_000, "{} points", result.cloud.len());
     assert!(result.cloud.positions.iter().all(|p| result.bounds.contains(p)));
+}
+
+#[test]
+fn ctrl_c_stops_the_reconstruction_between_views_and_writes_nothing() {
+    let scene = Scene::builtin("tower", Variant::Reference).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    capture(&scene, 36, 240, 180, dir.path());
+    let out = dir.path().join("tower.ply");
+    let b = structure_bounds(&scene);
+    let bounds = format!("{},{},{},{},{},{}", b.min.x, b.min.y, b.min.z, b.max.x, b.max.y, b.max.z);
+    let child = std::process::Command::new(env!("CARGO_BIN_EXE_twinspect"))
+        .arg("reconstruct")
+        .arg(dir.path())
+        .arg("--out")
+        .arg(&out)
+        .args(["--preset", "high", "--bounds", &bounds])
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Well inside the depth maps (the high preset takes tens of seconds here).
+    std::thread::sleep(std::time::Duration::from_millis(1500));
+    let status = std::process::Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap();
+    assert!(status.success());
+    let started = std::time::Instant::now();
+    let output = child.wait_with_output().unwrap();
+    assert!(started.elapsed() < std::time::Duration::from_secs(20), "it did not stop promptly");
+    assert!(!output.status.success());
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(stderr.contains("stopped before the end"), "{stderr}");
+    assert!(!out.exists(), "a cloud was written after Ctrl-C");
 }

@@ -117,6 +117,11 @@ pub struct DatasetHeader {
     pub planned_captures: usize,
     /// When the dataset was created, Unix microseconds UTC.
     pub started_utc_us: u64,
+    /// The structure's volume in the local ENU frame, metres (`[min, max]`),
+    /// so reconstruction knows what to reconstruct; absent in datasets of
+    /// agents before it was recorded.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scene_box_enu_m: Option<[[f64; 3]; 2]>,
 }
 
 /// Where a frame's pose came from.
@@ -696,6 +701,9 @@ struct Transforms {
     p2: f64,
     frames: Vec<TransformsFrame>,
     world_origin: Geodetic,
+    /// Ours, beside nerfstudio's keys: the structure's volume (`[min, max]`, ENU metres).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    scene_box_enu_m: Option<[[f64; 3]; 2]>,
 }
 
 #[derive(Serialize)]
@@ -730,6 +738,7 @@ fn transforms_json(header: &DatasetHeader, frames: &[FrameRecord]) -> Transforms
             })
             .collect(),
         world_origin: header.world_origin,
+        scene_box_enu_m: header.scene_box_enu_m,
     }
 }
 
@@ -1060,6 +1069,7 @@ mod tests {
             world_origin: Geodetic { lat_deg: 47.397742, lon_deg: 8.545594, alt_amsl_m: 488.0 },
             planned_captures,
             started_utc_us: 1_700_000_000_000_000,
+            scene_box_enu_m: Some([[-1.0, -1.0, 0.02], [1.0, 1.0, 3.0]]),
         }
     }
 
@@ -1147,6 +1157,7 @@ mod tests {
         assert_eq!(transforms["w"], 8);
         assert_eq!(transforms["k1"], 0.0);
         assert_eq!(transforms["world_origin"]["lat_deg"], 47.397742);
+        assert_eq!(transforms["scene_box_enu_m"], serde_json::json!([[-1.0, -1.0, 0.02], [1.0, 1.0, 3.0]]));
         assert!(transforms.get("applied_transform").is_none());
         assert_eq!(transforms["frames"][2]["file_path"], "images/frame_00003.jpg");
         assert_eq!(transforms["frames"][2]["time_utc_us"], 1_700_000_003_000_000u64);

@@ -2,12 +2,15 @@
 //! [--preset fast|standard|high] [--spec SPEC.toml | --bounds …]`.
 
 use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::Context;
+use indicatif::{ProgressBar, ProgressStyle};
 use nalgebra::Point3;
 
 use crate::mission::spec::MissionSpec;
-use crate::reconstruct::{self, BoundsSource, Preset, ReconstructOptions, bounds};
+use crate::reconstruct::{self, BoundsSource, Preset, Progress, ReconstructOptions, bounds};
 
 /// The reconstruction method.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -31,6 +34,8 @@ pub struct ReconstructArgs {
     #[arg(long, value_enum, default_value_t = Preset::Standard)]
     preset: Preset,
     /// The structure's mission spec: its shape bounds the volume (the capture's frame is its local ENU).
+    /// Without it or --bounds: the capture's own scene box (a `twinspect fly` dataset has one), else the
+    /// cameras' common view.
     #[arg(long, conflicts_with = "bounds")]
     spec: Option<PathBuf>,
     /// The volume's corners: min_x,min_y,min_z,max_x,max_y,max_z metres in the capture's frame.
@@ -53,16 +58,64 @@ fn parse_bounds(text: &str) -> Result<bounds::Bounds, String> {
     }
 }
 
+/// A progress bar per stage with its ETA (on stderr, hidden when it is
+/// not a terminal), and Ctrl-C turned into a clean stop between views.
+struct Bar {
+    bar: ProgressBar,
+    cancelled: Arc<AtomicBool>,
+}
+
+impl Bar {
+    fn new() -> Bar {
+        let cancelled = Arc::new(AtomicBool::new(false));
+        let flag = cancelled.clone();
+        // A thread of its own waits for Ctrl-C, so the work never polls for it.
+        std::thread::spawn(move || {
+            let Ok(runtime) = tokio::runtime::Builder::new_current_thread().enable_all().build() else { return };
+            if runtime.block_on(tokio::signal::ctrl_c()).is_ok() {
+                tracing::warn!("Ctrl-C: stopping after the views in progress; nothing will be written");
+                flag.store(true, Ordering::Relaxed);
+            }
+        });
+        let bar = ProgressBar::new(0);
+        let style = ProgressStyle::with_template("{msg:>12} [{bar:30}] {pos}/{len} {elapsed_precise} ETA {eta}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> ");
+        bar.set_style(style);
+        Bar { bar, cancelled }
+    }
+}
+
+impl Progress for Bar {
+    fn stage(&self, name: &str, total: usize) {
+        self.bar.set_message(name.to_string());
+        self.bar.set_length(total as u64);
+        self.bar.set_position(0);
+        self.bar.reset_eta();
+    }
+
+    fn advance(&self) {
+        self.bar.inc(1);
+    }
+
+    fn cancelled(&self) -> bool {
+        self.cancelled.load(Ordering::Relaxed)
+    }
+}
+
 /// Runs `twinspect reconstruct`.
 pub fn run(args: &ReconstructArgs) -> anyhow::Result<()> {
     let bounds = match (&args.spec, args.bounds) {
         (Some(path), _) => BoundsSource::Given(bounds::from_spec(&MissionSpec::load(path)?)),
         (None, Some(b)) => BoundsSource::Given(b),
-        (None, None) => BoundsSource::Cameras,
+        (None, None) => BoundsSource::Auto,
     };
     let options = ReconstructOptions::new(args.preset, bounds);
     let Backend::Mvs = args.backend;
-    let result = reconstruct::reconstruct_mvs(&args.capture_dir, &options)?;
+    let progress = Bar::new();
+    let result = reconstruct::reconstruct_mvs(&args.capture_dir, &options, &progress);
+    progress.bar.finish_and_clear();
+    let result = result?;
     for (frame, reason) in &result.skipped {
         tracing::warn!("skipped {frame}: {reason}");
     }

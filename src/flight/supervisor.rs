@@ -406,6 +406,10 @@ fn open_dataset(vehicle: &Vehicle, config: &FlyConfig) -> Result<Dataset, FlyErr
         world_origin: spec.origin,
         planned_captures: config.plan.captures.len(),
         started_utc_us: now_utc_us(),
+        scene_box_enu_m: {
+            let volume = crate::reconstruct::bounds::from_spec(spec);
+            Some([volume.min.coords.into(), volume.max.coords.into()])
+        },
     };
     Ok(Dataset::create(&config.out_dir, header)?)
 }

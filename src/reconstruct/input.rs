@@ -127,6 +127,9 @@ pub struct Capture {
     pub views: Vec<View>,
     /// `(file_path, reason)` of each frame left out.
     pub skipped: Vec<(String, String)>,
+    /// The structure's volume when the capture names it (our
+    /// `scene_box_enu_m`: `[min, max]` in the world frame).
+    pub scene_box: Option<crate::cloud::Aabb>,
 }
 
 /// Why a capture cannot be read at all.
@@ -287,7 +290,22 @@ pub fn read_capture(dir: &Path, max_side_px: u32) -> Result<Capture, InputError>
     if views.is_empty() {
         return Err(InputError::NoFrames { path: transforms_path, skipped });
     }
-    Ok(Capture { transforms_path, views, skipped })
+    let scene_box = match top.get("scene_box_enu_m") {
+        None => None,
+        Some(value) => Some(scene_box_of(value).map_err(|m| format(format!("scene_box_enu_m: {m}")))?),
+    };
+    Ok(Capture { transforms_path, views, skipped, scene_box })
+}
+
+fn scene_box_of(value: &Value) -> Result<crate::cloud::Aabb, String> {
+    let corners: [[f64; 3]; 2] =
+        serde_json::from_value(value.clone()).map_err(|_| "expected [[min_x, min_y, min_z], [max_x, max_y, max_z]]")?;
+    let [min, max] = corners.map(nalgebra::Point3::from);
+    if (0..3).all(|k| min[k].is_finite() && max[k].is_finite() && min[k] < max[k]) {
+        Ok(crate::cloud::Aabb { min, max })
+    } else {
+        Err(format!("{corners:?}: expected finite corners with min < max"))
+    }
 }
 
 fn read_image(path: &Path) -> Result<image::RgbImage, String> {
@@ -381,7 +399,7 @@ mod tests {
         write_png(&dir.path().join("images/b.png"), 20, 10);
         let identity = [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 2.0], [0.0, 0.0, 0.0, 1.0]];
         let transforms = serde_json::json!({
-            "fl_x": 50.0, "w": 40, "h": 30,
+            "fl_x": 50.0, "w": 40, "h": 30, "scene_box_enu_m": [[-1, -2, 0], [1, 2, 3]],
             "frames": [
                 {"file_path": "images/a.png", "transform_matrix": identity},
                 {"file_path": "images/b.png", "transform_matrix": identity, "w": 20, "h": 10, "fl_x": 25.0, "fl_y": 26.0},
@@ -392,6 +410,7 @@ mod tests {
         std::fs::write(dir.path().join("transforms.json"), transforms.to_string()).unwrap();
         let capture = read_capture(dir.path(), 1000).unwrap();
         assert_eq!(capture.views.len(), 2);
+        assert_eq!(capture.scene_box.map(|b| (b.min.y, b.max.z)), Some((-2.0, 3.0)));
         assert_eq!(capture.views[0].camera.cx_px, 20.0);
         assert_eq!((capture.views[1].camera.fx_px, capture.views[1].camera.fy_px), (25.0, 26.0));
         assert!((capture.views[0].centre() - Vector3::new(0.0, 0.0, 2.0)).norm() < 1e-12);

@@ -61,8 +61,9 @@ impl Preset {
 pub enum BoundsSource {
     /// Given (a structure spec or explicit corners).
     Given(Bounds),
-    /// From the cameras' common view point.
-    Cameras,
+    /// The capture's own scene box when it has one (a `twinspect fly`
+    /// dataset does), else the cameras' common view point.
+    Auto,
 }
 
 /// What a reconstruction needs besides the capture.
@@ -132,12 +133,42 @@ pub enum ReconstructError {
     /// A cloud operation failed.
     #[error(transparent)]
     Cloud(#[from] CloudError),
+    /// Stopped by the caller (Ctrl-C); nothing was written.
+    #[error("stopped before the end: nothing written")]
+    Cancelled,
+}
+
+/// What a long reconstruction tells its caller, and asks it.
+pub trait Progress: Sync {
+    /// A stage of `total` steps begins.
+    fn stage(&self, name: &str, total: usize);
+    /// One step of the stage is done.
+    fn advance(&self);
+    /// Whether the caller wants it to stop (checked between steps).
+    fn cancelled(&self) -> bool;
+}
+
+/// No progress shown, never cancelled.
+pub struct Silent;
+
+impl Progress for Silent {
+    fn stage(&self, _name: &str, _total: usize) {}
+    fn advance(&self) {}
+    fn cancelled(&self) -> bool {
+        false
+    }
 }
 
 /// Reconstructs the capture in `dir` with the `mvs` backend.
-pub fn reconstruct_mvs(dir: &Path, options: &ReconstructOptions) -> Result<Reconstruction, ReconstructError> {
+pub fn reconstruct_mvs(
+    dir: &Path,
+    options: &ReconstructOptions,
+    progress: &dyn Progress,
+) -> Result<Reconstruction, ReconstructError> {
     let started = Instant::now();
+    progress.stage("reading", 1);
     let capture = input::read_capture(dir, options.max_side_px)?;
+    progress.advance();
     let path = capture.transforms_path.display().to_string();
     let read_s = started.elapsed().as_secs_f64();
     if capture.views.len() < 3 {
@@ -145,13 +176,21 @@ pub fn reconstruct_mvs(dir: &Path, options: &ReconstructOptions) -> Result<Recon
     }
     let bounds = match options.bounds {
         BoundsSource::Given(b) => b,
-        BoundsSource::Cameras => {
-            bounds::from_cameras(&capture.views, 0.5).ok_or_else(|| ReconstructError::NoBounds(path.clone()))?
-        }
+        BoundsSource::Auto => match capture.scene_box {
+            Some(b) => b,
+            None => {
+                bounds::from_cameras(&capture.views, 0.5).ok_or_else(|| ReconstructError::NoBounds(path.clone()))?
+            }
+        },
     };
     let started = Instant::now();
-    let maps = mvs::depth_maps(&capture.views, &bounds, &options.mvs);
+    progress.stage("depth maps", capture.views.len());
+    let maps = mvs::depth_maps(&capture.views, &bounds, &options.mvs, progress);
+    if progress.cancelled() {
+        return Err(ReconstructError::Cancelled);
+    }
     let depth_s = started.elapsed().as_secs_f64();
+    progress.stage("fusion", 1);
     let started = Instant::now();
     let fusion = FusionParams { voxel_m: bounds.diagonal_m() / 1500.0, ..FusionParams::default() };
     let fused = fusion::fuse(&capture.views, &maps, &fusion)?;
@@ -160,6 +199,7 @@ pub fn reconstruct_mvs(dir: &Path, options: &ReconstructOptions) -> Result<Recon
     }
     let cloud = filter::remove_statistical_outliers(&fused, 16, 2.5)?;
     let fuse_s = started.elapsed().as_secs_f64();
+    progress.advance();
     Ok(Reconstruction {
         cloud,
         bounds,

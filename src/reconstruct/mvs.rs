@@ -19,6 +19,7 @@
 use nalgebra::{Matrix3, Point3, Vector3};
 use rayon::prelude::*;
 
+use super::Progress;
 use super::bounds::Bounds;
 use super::input::View;
 
@@ -325,9 +326,28 @@ fn crop(view: &View, bounds: &Bounds, margin_px: usize) -> Option<(usize, usize,
     Some((x0, y0, (max_x.ceil() as usize).min(w as usize) - x0, (max_y.ceil() as usize).min(h as usize) - y0))
 }
 
-/// Every view's depth map, in parallel.
-pub fn depth_maps(views: &[View], bounds: &Bounds, params: &MvsParams) -> Vec<DepthMap> {
-    (0..views.len()).into_par_iter().map(|r| depth_map(views, r, bounds, params)).collect()
+/// Every view's depth map, in parallel; once `progress` is cancelled the
+/// views not yet started are left empty.
+pub fn depth_maps(views: &[View], bounds: &Bounds, params: &MvsParams, progress: &dyn Progress) -> Vec<DepthMap> {
+    (0..views.len())
+        .into_par_iter()
+        .map(|r| {
+            let map = if progress.cancelled() {
+                let (w, h) = (views[r].camera.width_px as usize, views[r].camera.height_px as usize);
+                DepthMap {
+                    width: w,
+                    height: h,
+                    depth_m: vec![0.0; w * h],
+                    score: vec![0.0; w * h],
+                    neighbours: Vec::new(),
+                }
+            } else {
+                depth_map(views, r, bounds, params)
+            };
+            progress.advance();
+            map
+        })
+        .collect()
 }
 
 #[cfg(test)]
