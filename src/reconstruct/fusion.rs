@@ -37,7 +37,8 @@ fn back_project(view: &View, map: &DepthMap, x: usize, y: usize) -> Option<Point
     })
 }
 
-/// Whether a neighbour's depth map saw a surface where `world` is: its
+/// The neighbour's own point when its depth map saw a surface where
+/// `world` is: its
 /// depth there agrees within the tolerance, and its own point there
 /// projects back within a pixel of `pixel` in the reference view (the
 /// forward-backward check of COLMAP's fusion, which depth alone misses at
@@ -49,23 +50,23 @@ fn agrees(
     map: &DepthMap,
     world: &Point3<f64>,
     tolerance: f64,
-) -> bool {
+) -> Option<Point3<f64>> {
     let p = neighbour.camera_from_world * world;
     if p.z <= 0.0 {
-        return false;
+        return None;
     }
     let projected = neighbour.camera.project(&p.coords);
     let (x, y) = (projected.x.floor(), projected.y.floor());
     if x < 0.0 || y < 0.0 || x >= map.width as f64 || y >= map.height as f64 {
-        return false;
+        return None;
     }
     let depth = f64::from(map.depth_m[y as usize * map.width + x as usize]);
     if !(depth > 0.0 && (depth - p.z).abs() < tolerance * p.z) {
-        return false;
+        return None;
     }
-    let Some(theirs) = back_project(neighbour, map, x as usize, y as usize) else { return false };
+    let theirs = back_project(neighbour, map, x as usize, y as usize)?;
     let back = reference.camera.project(&(reference.camera_from_world * theirs).coords);
-    (back.x - pixel.0).hypot(back.y - pixel.1) < 1.0
+    ((back.x - pixel.0).hypot(back.y - pixel.1) < 1.0).then_some(theirs)
 }
 
 /// One view's kept points: positions, normals, colours.
@@ -82,17 +83,22 @@ pub fn fuse(views: &[View], maps: &[DepthMap], params: &FusionParams) -> Result<
             for y in 1..map.height.saturating_sub(1) {
                 for x in 1..map.width.saturating_sub(1) {
                     let Some(point) = back_project(view, map, x, y) else { continue };
-                    let consistent = map
-                        .neighbours
-                        .iter()
-                        .filter(|&&n| {
-                            let pixel = (x as f64 + 0.5, y as f64 + 0.5);
+                    let pixel = (x as f64 + 0.5, y as f64 + 0.5);
+                    let (mut agreeing, mut sum) = (0usize, Vector3::zeros());
+                    for &n in &map.neighbours {
+                        if let Some(theirs) =
                             agrees(view, pixel, &views[n], &maps[n], &point, params.relative_tolerance)
-                        })
-                        .count();
-                    if consistent < params.min_consistent.min(map.neighbours.len()).max(1) {
+                        {
+                            agreeing += 1;
+                            sum += theirs - point;
+                        }
+                    }
+                    if agreeing < params.min_consistent.min(map.neighbours.len()).max(1) {
                         continue;
                     }
+                    // The mean of the agreeing estimates: their errors are
+                    // independent, so the average is the better surface point.
+                    let fused = point + sum / (agreeing + 1) as f64;
                     let (Some(right), Some(down)) =
                         (back_project(view, map, x + 1, y), back_project(view, map, x, y + 1))
                     else {
@@ -103,7 +109,7 @@ pub fn fuse(views: &[View], maps: &[DepthMap], params: &FusionParams) -> Result<
                     if normal.dot(&(centre - point.coords)) < 0.0 {
                         normal = -normal;
                     }
-                    positions.push(point);
+                    positions.push(fused);
                     normals.push(normal);
                     colors.push(view.rgb[y * map.width + x]);
                 }
