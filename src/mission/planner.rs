@@ -38,7 +38,7 @@ use crate::geo::{LocalFrame, world_from_camera_rotation};
 use crate::mission::MissionError;
 use crate::mission::energy::{Sortie, split_into_sorties};
 use crate::mission::path::{SafetyEnvelope, SafetyMargins, yaw_toward};
-use crate::mission::spec::MissionSpec;
+use crate::mission::spec::{Autopilot, MissionSpec};
 use crate::mission::structure::{Footprint, LoopPosition, Piece, Solid};
 
 /// Elevation of the top-cap ring above the roof edge, degrees.
@@ -157,6 +157,14 @@ impl MissionPlan {
 /// Plans a mission from a checked spec.
 pub fn plan(spec: &MissionSpec) -> Result<MissionPlan, MissionError> {
     let infeasible = |reason: String| MissionError::Infeasible { path: spec.source.clone(), reason };
+    if spec.autopilot == Autopilot::Px4 && spec.max_altitude_agl_m < super::items::PX4_MIN_TAKEOFF_M {
+        // The mission's takeoff climbs at least this high (PX4 refuses lower ones).
+        return Err(infeasible(format!(
+            "PX4 takes off to at least {} m above home, but safety.max_altitude_agl_m = {} m",
+            super::items::PX4_MIN_TAKEOFF_M,
+            spec.max_altitude_agl_m
+        )));
+    }
     let frame = LocalFrame::new(spec.origin);
     let solid = Solid::of(spec);
     let envelope = SafetyEnvelope::new(spec, &solid, &frame);
@@ -642,6 +650,17 @@ pub(crate) mod tests {
     fn forward_xy(capture: &Capture) -> Vector2<f64> {
         let forward = capture.world_from_camera().rotation * Vector3::z();
         forward.xy().normalize()
+    }
+
+    #[test]
+    fn a_px4_plan_under_a_ceiling_lower_than_its_takeoff_is_refused_saying_why() {
+        let mut spec = mission("sim-chair");
+        spec.max_altitude_agl_m = 2.0;
+        let error = plan(&spec).unwrap_err().to_string();
+        assert!(
+            error.contains("PX4 takes off to at least 2.5 m") && error.contains("max_altitude_agl_m = 2 m"),
+            "{error}"
+        );
     }
 
     #[test]
