@@ -261,11 +261,7 @@ mod tests {
 
     #[test]
     fn a_capture_waypoint_accepts_within_a_quarter_of_its_spacing_so_an_early_shot_stays_nearest_its_own_capture() {
-        let spec = crate::mission::spec::MissionSpec::load(
-            &std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("missions/sim-chair.toml"),
-        )
-        .unwrap();
-        let plan = plan(&spec).unwrap();
+        let plan = plan(&mission("sim-chair")).unwrap();
         let items = mission_items(&plan, &plan.sorties[0]);
         let smallest_spacing_m = plan.rings.iter().map(|r| r.spacing_m).fold(f64::INFINITY, f64::min);
         assert!(smallest_spacing_m < 1.2, "the chair's rings are tight: {smallest_spacing_m} m");
@@ -284,11 +280,7 @@ mod tests {
 
     #[test]
     fn a_px4_takeoff_lower_than_px4_accepts_climbs_to_its_minimum_then_descends_over_the_launch_point() {
-        let spec = crate::mission::spec::MissionSpec::load(
-            &std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("missions/sim-chair.toml"),
-        )
-        .unwrap();
-        let plan = plan(&spec).unwrap();
+        let plan = plan(&mission("sim-chair")).unwrap();
         let sortie = &plan.sorties[0];
         let climb = sortie.waypoints[1].position_enu_m[2] - plan.home_enu_m[2];
         assert!(climb < PX4_MIN_TAKEOFF_M, "the chair's first ring is low: {climb} m");

@@ -75,6 +75,14 @@ pub struct DepthMap {
     pub neighbours: Vec<usize>,
 }
 
+impl DepthMap {
+    /// A map of `view`'s size with no depth anywhere.
+    fn empty(view: &View, neighbours: Vec<usize>) -> DepthMap {
+        let (width, height) = (view.camera.width_px as usize, view.camera.height_px as usize);
+        DepthMap { width, height, depth_m: vec![0.0; width * height], score: vec![0.0; width * height], neighbours }
+    }
+}
+
 /// The neighbours of view `r`: views that see the scene centre from an
 /// angle between the limits, the ones nearest 15° first.
 pub fn select_neighbours(views: &[View], r: usize, centre: &Point3<f64>, params: &MvsParams) -> Vec<usize> {
@@ -161,16 +169,10 @@ fn bilinear(image: &[f32], width: usize, height: usize, x: f32, y: f32) -> Optio
 /// The depth map of view `r`.
 pub fn depth_map(views: &[View], r: usize, bounds: &Bounds, params: &MvsParams) -> DepthMap {
     let reference = &views[r];
-    let (full_w, full_h) = (reference.camera.width_px as usize, reference.camera.height_px as usize);
+    let full_w = reference.camera.width_px as usize;
     let centre = bounds.centre();
     let neighbours = select_neighbours(views, r, &centre, params);
-    let empty = DepthMap {
-        width: full_w,
-        height: full_h,
-        depth_m: vec![0.0; full_w * full_h],
-        score: vec![0.0; full_w * full_h],
-        neighbours: neighbours.clone(),
-    };
+    let empty = DepthMap::empty(reference, neighbours.clone());
     let Some((near, far)) = depth_range(reference, bounds) else { return empty };
     let Some((x0, y0, w, h)) = crop(reference, bounds, params.window_radius + 1) else { return empty };
     if neighbours.is_empty() {
@@ -333,14 +335,7 @@ pub fn depth_maps(views: &[View], bounds: &Bounds, params: &MvsParams, progress:
         .into_par_iter()
         .map(|r| {
             let map = if progress.cancelled() {
-                let (w, h) = (views[r].camera.width_px as usize, views[r].camera.height_px as usize);
-                DepthMap {
-                    width: w,
-                    height: h,
-                    depth_m: vec![0.0; w * h],
-                    score: vec![0.0; w * h],
-                    neighbours: Vec::new(),
-                }
+                DepthMap::empty(&views[r], Vec::new())
             } else {
                 depth_map(views, r, bounds, params)
             };
