@@ -1,13 +1,7 @@
 //! `twinspect inspect ASSET CURRENT --out DIR`: compare a new capture of an
 //! asset with its stored reference exactly as `twinspect compare` would,
-//! write the report, and record the inspection in the store.
-//!
-//! Order, so a failure leaves nothing behind: the reference is read and
-//! verified first (no baseline or a tampered file stops here, before
-//! anything is written); then the comparison runs in memory; then one store
-//! transaction adds the current model, records the inspection and — still
-//! inside it — writes the report; only then does it commit. An error at any
-//! step rolls the rows back and removes the copied model file.
+//! write the report, and record the inspection in the store
+//! ([`crate::inspect`] does the work and says in what order).
 
 use std::path::PathBuf;
 
@@ -15,8 +9,8 @@ use clap::Args;
 
 use super::compare::{CompareFlags, print_outcome};
 use super::store::{DbArg, short_sha};
-use crate::inspection;
-use crate::store::{NewInspection, Store, StoreError};
+use crate::inspect;
+use crate::store::Store;
 
 /// Arguments of `twinspect inspect`.
 #[derive(Debug, Args)]
@@ -44,38 +38,26 @@ pub struct InspectArgs {
 pub fn run(args: &InspectArgs) -> anyhow::Result<()> {
     let dir = args.db.dir();
     let mut store = Store::open_existing(&dir)?;
-    let baseline = store.baseline(&args.asset)?;
-    let reference = &baseline.model;
-    let outcome = inspection::compare_files(&reference.file, &args.current, &args.flags.options())?;
-    // The bytes compared must be the bytes verified (nothing swapped the file in between).
-    if outcome.reference_file.sha256 != reference.sha256 {
-        return Err(StoreError::Tampered {
-            model: reference.id,
-            asset: args.asset.clone(),
-            file: reference.file.clone(),
-            expected_sha256: reference.sha256.clone(),
-            found_sha256: outcome.reference_file.sha256.clone(),
-        }
-        .into());
-    }
-
-    let mut tx = store.transaction()?;
-    let current = tx.add_model(&args.asset, &args.current, &args.frame, args.source.as_deref())?;
-    let new = NewInspection::from_outcome(&args.asset, reference.id, current, &outcome, &args.out)?;
-    let id = tx.record_inspection(&new)?;
-    crate::fs_atomic::write_all(&args.out, &outcome.files)?;
-    tx.commit().map_err(|e| {
-        anyhow::Error::new(e).context(format!("the report in {} was written but not recorded", args.out.display()))
-    })?;
-
-    print_outcome(&outcome, &args.out);
+    let inspected = inspect::inspect(
+        &mut store,
+        &args.asset,
+        &args.current,
+        &args.frame,
+        args.source.as_deref(),
+        &args.flags.options(),
+        &args.out,
+    )?;
+    let (outcome, reference) = (&inspected.outcome, &inspected.baseline.model);
+    print_outcome(outcome, &args.out);
     println!(
-        "recorded inspection {id} of {}: reference model {} (sha {}) → current model {current} (sha {}), {} defect(s)",
+        "recorded inspection {} of {}: reference model {} (sha {}) → current model {} (sha {}), {} defect(s)",
+        inspected.inspection,
         args.asset,
         reference.id,
         short_sha(&reference.sha256),
+        inspected.current_model,
         short_sha(&outcome.current_file.sha256),
-        new.defects.len()
+        inspected.defect_count
     );
     Ok(())
 }
