@@ -99,6 +99,8 @@ pub struct TruthFiles {
 pub struct CompareOptions {
     /// Normal-distance threshold, metres; `None` chooses it from the aligned clouds' noise.
     pub threshold_m: Option<f64>,
+    /// Smallest defect area, m²; `None` derives it from the threshold.
+    pub min_defect_area_m2: Option<f64>,
     /// Estimate a scale factor (false: rigid alignment, the clouds share a scale).
     pub estimate_scale: bool,
     /// Start ICP at the identity instead of the coarse alignment (clouds already roughly aligned).
@@ -109,7 +111,13 @@ pub struct CompareOptions {
 
 impl Default for CompareOptions {
     fn default() -> Self {
-        Self { threshold_m: None, estimate_scale: true, start_at_identity: false, truth: None }
+        Self {
+            threshold_m: None,
+            min_defect_area_m2: None,
+            estimate_scale: true,
+            start_at_identity: false,
+            truth: None,
+        }
     }
 }
 
@@ -172,6 +180,7 @@ pub fn compare_files(
     let started = Instant::now();
     let mut params = CompareParams::default();
     params.threshold.explicit_m = options.threshold_m;
+    params.min_defect_area_m2 = options.min_defect_area_m2;
     let comparison = compare::compare(&reference_cloud, &current_aligned, &params)?;
     let compare_s = started.elapsed().as_secs_f64();
 

@@ -31,6 +31,9 @@ pub struct CompareFlags {
     /// Normal-distance threshold, metres (default: chosen from the aligned clouds' noise).
     #[arg(long)]
     threshold_m: Option<f64>,
+    /// Smallest defect reported, m² (default: a square of four normal thresholds on a side).
+    #[arg(long)]
+    min_defect_area_m2: Option<f64>,
     /// Rigid alignment only (the clouds share a scale).
     #[arg(long)]
     no_scale: bool,
@@ -56,6 +59,7 @@ impl CompareFlags {
         };
         CompareOptions {
             threshold_m: self.threshold_m,
+            min_defect_area_m2: self.min_defect_area_m2,
             estimate_scale: !self.no_scale,
             start_at_identity: self.aligned,
             truth,

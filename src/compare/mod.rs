@@ -20,9 +20,13 @@
 //!    gaps, and a rough neighbourhood (an edge, a corner) raises its own bar.
 //! 4. [`cluster`] — grid DBSCAN of each cloud's over-threshold points.
 //! 5. [`defect`] — clusters named missing / added / displaced / deformed,
-//!    with centroid, oriented box, area and deviations. A point is
-//!    *changed* when it belongs to a defect; over-threshold strays that form
-//!    no cluster are noise and stay unchanged.
+//!    with centroid, oriented box, area and deviations. A defect must cover
+//!    at least the *significant area* — a square of a few normal thresholds
+//!    on a side, or an area given explicitly: smaller patches of a noisy
+//!    model (an MVS floater, a sliver that one capture saw and the other
+//!    did not) are indistinguishable from its noise. A point is *changed*
+//!    when it belongs to a defect; over-threshold strays that form no
+//!    significant cluster are noise and stay unchanged.
 //! 6. [`metrics`] — precision and recall against per-point ground truth.
 //!
 //! Also [`synthetic`]: the generator of test pairs with known changes.
@@ -127,6 +131,13 @@ pub struct CompareParams {
     pub min_core_neighbours: usize,
     /// Smallest cluster reported as a defect, points (default 20).
     pub min_defect_points: usize,
+    /// Smallest defect area, m²; `None` takes a square of
+    /// [`CompareParams::min_defect_side_thresholds`] normal thresholds on a side.
+    pub min_defect_area_m2: Option<f64>,
+    /// Side of the automatic smallest defect, in normal thresholds (default
+    /// 4: a defect must be several times larger across than it is deep at
+    /// the detection limit).
+    pub min_defect_side_thresholds: f64,
 }
 
 impl Default for CompareParams {
@@ -138,6 +149,8 @@ impl Default for CompareParams {
             cluster_eps_m: None,
             min_core_neighbours: 4,
             min_defect_points: 20,
+            min_defect_area_m2: None,
+            min_defect_side_thresholds: 4.0,
         }
     }
 }
@@ -155,6 +168,20 @@ impl CompareParams {
             positive("threshold_m", t)?;
         }
         positive("threshold multiplier", self.threshold.multiplier)?;
+        if let Some(a) = self.min_defect_area_m2
+            && !(a.is_finite() && a >= 0.0)
+        {
+            return Err(CompareError::InvalidParameter {
+                parameter: "min_defect_area_m2",
+                message: format!("{a} is not an area ≥ 0"),
+            });
+        }
+        if !(self.min_defect_side_thresholds.is_finite() && self.min_defect_side_thresholds >= 0.0) {
+            return Err(CompareError::InvalidParameter {
+                parameter: "min_defect_side_thresholds",
+                message: format!("{} is not a number ≥ 0", self.min_defect_side_thresholds),
+            });
+        }
         positive("cap multiplier", self.threshold.cap_multiplier)?;
         positive("cluster_eps_spacings", self.cluster_eps_spacings)?;
         if let Some(eps) = self.cluster_eps_m {
@@ -225,6 +252,8 @@ pub struct Comparison {
     pub threshold: Threshold,
     /// The clustering used (ε resolved to metres).
     pub clustering: DbscanParams,
+    /// The smallest defect area kept, m² (given or from the threshold).
+    pub min_defect_area_m2: f64,
     /// k of the plane fits.
     pub neighbours: usize,
     /// Reference → current.
@@ -318,7 +347,9 @@ pub fn compare(
         clusters: cur_clusters,
         area_per_point_m2: cur_area,
     };
-    let defects = defect::assemble(&ref_side, &cur_side, threshold.gap_m);
+    let min_defect_area_m2 =
+        params.min_defect_area_m2.unwrap_or_else(|| (params.min_defect_side_thresholds * threshold.normal_m).powi(2));
+    let defects = significant(defect::assemble(&ref_side, &cur_side, threshold.gap_m), min_defect_area_m2);
 
     let mut ref_id = vec![-1i32; ref_pos.len()];
     let mut cur_id = vec![-1i32; cur_pos.len()];
@@ -338,11 +369,18 @@ pub fn compare(
     Ok(Comparison {
         threshold,
         clustering,
+        min_defect_area_m2,
         neighbours: k,
         reference: finish(ref_d, ref_dev, ref_over, ref_id, ref_area),
         current: finish(cur_d, cur_dev, cur_over, cur_id, cur_area),
         defects,
     })
+}
+
+/// The defects covering at least `min_area_m2`, numbered again from 0 in
+/// their order (largest first).
+fn significant(defects: Vec<Defect>, min_area_m2: f64) -> Vec<Defect> {
+    defects.into_iter().filter(|d| d.area_m2 >= min_area_m2).enumerate().map(|(id, d)| Defect { id, ..d }).collect()
 }
 
 /// Points a cloud needs: three fit a plane.

@@ -268,6 +268,7 @@ fn report_json(inputs: &ReportInputs<'_>) -> Value {
             "normal_m": t.normal_m,
             "gap_m": t.gap_m,
             "search_cap_m": t.search_cap_m,
+            "min_defect_area_m2": inputs.comparison.min_defect_area_m2,
         },
         "changed_points": {
             "reference": inputs.comparison.reference.changed.iter().filter(|c| **c).count(),
