@@ -314,6 +314,56 @@ fn label_points_marks_points_on_changed_parts_and_not_those_far_from_them() {
 }
 
 #[test]
+fn labelling_by_nearest_part_keeps_the_body_beside_a_removed_tail_unchanged() {
+    let truth = ChangeTruth::builtin("dog").unwrap();
+    let centroids = |mesh: &mesh::TriMesh| -> Vec<Point3<f64>> {
+        (0..mesh.triangles.len())
+            .map(|k| {
+                let [a, b, c] = mesh.corners(k);
+                Point3::from((a.coords + b.coords + c.coords) / 3.0)
+            })
+            .collect()
+    };
+    let on_tail = centroids(&truth.changed_reference_mesh());
+    // A noisy reconstruction of the tail (2 cm off) is still the tail.
+    let off_tail: Vec<Point3<f64>> = on_tail.iter().map(|p| p + Vector3::new(0.0, 0.0, 0.02)).collect();
+    let tail_labels = truth.label_variant_points(Variant::Reference, &off_tail, 0.05, 0.0);
+    let share = tail_labels.iter().filter(|&&c| c).count() as f64 / off_tail.len() as f64;
+    assert!(share > 0.9, "only {share} of the lifted tail points are changed");
+    // In the damaged dog there is no tail: whatever is there is the body.
+    assert!(truth.label_variant_points(Variant::Damaged, &on_tail, 0.05, 0.0).iter().all(|&c| !c));
+    // The body surface nearest the tail: within the 5 cm tolerance of the
+    // tail (so `label_points` calls it changed), yet on an unchanged part.
+    let body: Vec<Point3<f64>> =
+        truth.reference.parts().iter().filter(|p| !p.is_changed()).flat_map(|p| centroids(&p.mesh)).collect();
+    let nearest = body
+        .iter()
+        .min_by(|a, b| {
+            let d = |p: &Point3<f64>| truth.distance_to_change_m(p, 1.0).unwrap_or(1.0);
+            d(a).total_cmp(&d(b))
+        })
+        .copied()
+        .unwrap();
+    assert_eq!(truth.label_points(&[nearest], 0.05), [true]);
+    assert_eq!(truth.label_variant_points(Variant::Reference, &[nearest], 0.05, 0.0), [false]);
+    // Where the dented panel still lies on the flat one (its rim), nothing
+    // changed; at the dent's centre, 12 cm in, it did.
+    let tower = ChangeTruth::builtin("tower").unwrap();
+    let dented = tower.damaged.parts().iter().find(|p| p.name == "panel-s-dented").unwrap();
+    let panel = centroids(&dented.mesh);
+    let labels = tower.label_variant_points(Variant::Damaged, &panel, 0.05, 0.03);
+    let mean_y = |pick_changed: bool| {
+        let ys: Vec<f64> = panel.iter().zip(&labels).filter(|&(_, &c)| c == pick_changed).map(|(p, _)| p.y).collect();
+        ys.iter().sum::<f64>() / ys.len().max(1) as f64
+    };
+    assert!(labels.iter().any(|&c| c) && labels.iter().any(|&c| !c), "the dent is partly changed");
+    // The dent pushes the panel towards the tower (+y): the changed points are the pushed-in ones.
+    assert!(mean_y(true) > mean_y(false) + 0.03, "changed at y {}, unchanged at y {}", mean_y(true), mean_y(false));
+    // A floater far from every surface is no change.
+    assert_eq!(truth.label_variant_points(Variant::Reference, &[Point3::new(0.0, 0.0, 5.0)], 0.05, 0.0), [false]);
+}
+
+#[test]
 fn every_scene_has_a_change_the_truth_places_where_its_parts_are() {
     for name in BUILTIN_SCENES {
         let truth = ChangeTruth::builtin(name).unwrap();

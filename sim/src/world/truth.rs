@@ -58,6 +58,8 @@ pub struct ChangeTruth {
     /// The changes.
     pub changes: Vec<TruthChange>,
     changed: Bvh,
+    /// Per variant (reference, damaged): its changed parts and its unchanged parts.
+    by_variant: [(Bvh, Bvh); 2],
 }
 
 #[derive(Serialize)]
@@ -119,7 +121,19 @@ impl ChangeTruth {
                 changed_corners.extend((0..part.mesh.triangles.len()).map(|k| part.mesh.corners(k)));
             }
         }
-        Ok(ChangeTruth { reference, damaged, changes, changed: Bvh::build(&changed_corners) })
+        let split = |scene: &Scene| {
+            let corners = |changed: bool| -> Vec<_> {
+                scene
+                    .parts()
+                    .iter()
+                    .filter(|p| p.is_changed() == changed)
+                    .flat_map(|p| (0..p.mesh.triangles.len()).map(|k| p.mesh.corners(k)))
+                    .collect()
+            };
+            (Bvh::build(&corners(true)), Bvh::build(&corners(false)))
+        };
+        let by_variant = [split(&reference), split(&damaged)];
+        Ok(ChangeTruth { reference, damaged, changes, changed: Bvh::build(&changed_corners), by_variant })
     }
 
     /// A built-in scene (`tower`, `dog`, `chair`).
@@ -160,6 +174,45 @@ impl ChangeTruth {
     pub fn label_points(&self, points: &[Point3<f64>], tolerance_m: f64) -> Vec<bool> {
         let tolerance_m = if tolerance_m.is_finite() { tolerance_m.max(0.0) } else { 0.0 };
         points.par_iter().map(|p| self.changed.nearest_distance_m(p, tolerance_m).is_some()).collect()
+    }
+
+    /// For each point of a model of `variant` (ENU metres), whether it
+    /// shows a change: the surface of that variant nearest to it, within
+    /// `max_m`, is a changed part, and the other variant has no surface
+    /// within `min_change_m` of it. Unlike [`ChangeTruth::label_points`], a
+    /// point on an unchanged surface next to a change (where a removed part
+    /// was attached) and a point of a replaced part that the replacement
+    /// still covers (the flat rim of a dented panel, the pivot of a swung
+    /// arm) stay unchanged: no comparison of the two variants could see a
+    /// difference there. A noisy point off a changed part within `max_m`
+    /// counts as changed; points farther than `max_m` from every surface
+    /// (floaters) do not.
+    pub fn label_variant_points(
+        &self,
+        variant: Variant,
+        points: &[Point3<f64>],
+        max_m: f64,
+        min_change_m: f64,
+    ) -> Vec<bool> {
+        let clean = |m: f64| if m.is_finite() { m.max(0.0) } else { 0.0 };
+        let (max_m, min_change_m) = (clean(max_m), clean(min_change_m));
+        let (own, other) = match variant {
+            Variant::Reference => (&self.by_variant[0], &self.by_variant[1]),
+            Variant::Damaged => (&self.by_variant[1], &self.by_variant[0]),
+        };
+        points
+            .par_iter()
+            .map(|p| {
+                let on_changed = match (own.0.nearest_distance_m(p, max_m), own.1.nearest_distance_m(p, max_m)) {
+                    (Some(c), Some(u)) => c < u,
+                    (Some(_), None) => true,
+                    (None, _) => false,
+                };
+                on_changed
+                    && other.0.nearest_distance_m(p, min_change_m).is_none()
+                    && other.1.nearest_distance_m(p, min_change_m).is_none()
+            })
+            .collect()
     }
 
     /// Write the four PLY files and `truth.json` into `dir` (created if missing).
