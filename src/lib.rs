@@ -46,8 +46,13 @@
 //!   * [`report`] — the inspection report of a comparison (JSON and PLYs).
 //!   * [`inspection`] — the comparison pipeline of two files (read, align,
 //!     compare, render), shared by `compare` and `inspect`.
+//!   * [`inspect`] — an inspection of a stored asset: compare with its
+//!     reference, write the report, record it (`inspect` and `demo`).
 //!   * [`store`] — the reference store: assets, models (hashed copies),
 //!     baselines and inspections in an embedded SQLite database.
+//!   * `demo` — the whole inspection of a simulated scene: fly the
+//!     reference and the damaged variant, reconstruct, store, inspect,
+//!     score against the simulator's truth (feature `demo`).
 //! * **L3 wiring**
 //!   * [`cli`] — argument parsing and start-up only.
 
@@ -56,9 +61,12 @@ pub mod capture;
 pub mod cli;
 pub mod cloud;
 pub mod compare;
+#[cfg(feature = "demo")]
+pub mod demo;
 pub mod flight;
 pub mod fs_atomic;
 pub mod geo;
+pub mod inspect;
 pub mod inspection;
 pub mod link;
 pub mod mission;

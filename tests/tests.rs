@@ -9,6 +9,9 @@
 //! * [`cloud_data`] — reading the real clouds in `../shared/data/` whole.
 //! * [`compare`] — `twinspect compare` end to end on a synthetic pair with
 //!   known changes and transform; bad inputs fail naming the file.
+//! * [`demo`] — `twinspect demo` reduced (the dog, half-size images):
+//!   both flights, reconstruction, the store and the inspection; every
+//!   expected defect found and no false one.
 //! * [`firmware_config`] — every baseline in `firmware-config/` parses,
 //!   round-trips, stays in its documented ranges and fits every mission.
 //! * [`flight`] — the onboard agent against the simulator: a mission flown
@@ -38,6 +41,7 @@
 
 mod cloud_data;
 mod compare;
+mod demo;
 mod firmware_config;
 mod flight;
 mod ground_station;

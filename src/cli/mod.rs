@@ -5,6 +5,8 @@
 mod baseline;
 mod compare;
 mod connect;
+#[cfg(feature = "demo")]
+mod demo;
 mod fly;
 mod inspect;
 mod params;
@@ -61,13 +63,22 @@ enum Command {
     Baseline(baseline::BaselineArgs),
     /// Compare a current model with the asset's stored reference, write the report and record the inspection.
     Inspect(inspect::InspectArgs),
+    /// The whole inspection in the simulator: fly the reference and the damaged scene, reconstruct, store, compare, report.
+    #[cfg(feature = "demo")]
+    Demo(demo::DemoArgs),
 }
 
 impl Cli {
     /// Sets up logging and runs the chosen subcommand.
     pub fn run(self) -> anyhow::Result<()> {
+        // The demo prints its own progress; the agent's flight log would bury it.
+        #[cfg(feature = "demo")]
+        let quiet_default = matches!(self.command, Command::Demo(_));
+        #[cfg(not(feature = "demo"))]
+        let quiet_default = false;
         let level = match (self.quiet, self.verbose) {
             (true, _) => "error",
+            (false, 0) if quiet_default => "warn",
             (false, 0) => "info",
             (false, 1) => "debug",
             (false, _) => "trace",
@@ -93,6 +104,8 @@ impl Cli {
             Command::Store(args) => store::run(&args),
             Command::Baseline(args) => baseline::run(&args),
             Command::Inspect(args) => inspect::run(&args),
+            #[cfg(feature = "demo")]
+            Command::Demo(args) => demo::run(&args),
         }
     }
 }

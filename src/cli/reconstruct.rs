@@ -59,16 +59,18 @@ fn parse_bounds(text: &str) -> Result<bounds::Bounds, String> {
 }
 
 /// A progress bar per stage with its ETA (on stderr, hidden when it is
-/// not a terminal), and Ctrl-C turned into a clean stop between views.
-struct Bar {
-    bar: ProgressBar,
+/// not a terminal), optionally with Ctrl-C turned into a clean stop
+/// between views.
+pub(super) struct Bar {
+    pub(super) bar: ProgressBar,
     cancelled: Arc<AtomicBool>,
 }
 
 impl Bar {
-    fn new() -> Bar {
-        let cancelled = Arc::new(AtomicBool::new(false));
-        let flag = cancelled.clone();
+    /// A bar that Ctrl-C stops cleanly.
+    fn with_ctrl_c() -> Bar {
+        let bar = Bar::new();
+        let flag = bar.cancelled.clone();
         // A thread of its own waits for Ctrl-C, so the work never polls for it.
         std::thread::spawn(move || {
             let Ok(runtime) = tokio::runtime::Builder::new_current_thread().enable_all().build() else { return };
@@ -77,6 +79,12 @@ impl Bar {
                 flag.store(true, Ordering::Relaxed);
             }
         });
+        bar
+    }
+
+    /// A bar that is never cancelled (Ctrl-C keeps its default: the process ends).
+    pub(super) fn new() -> Bar {
+        let cancelled = Arc::new(AtomicBool::new(false));
         let bar = ProgressBar::new(0);
         let style = ProgressStyle::with_template("{msg:>12} [{bar:30}] {pos}/{len} {elapsed_precise} ETA {eta}")
             .unwrap_or_else(|_| ProgressStyle::default_bar())
@@ -112,7 +120,7 @@ pub fn run(args: &ReconstructArgs) -> anyhow::Result<()> {
     };
     let options = ReconstructOptions::new(args.preset, bounds);
     let Backend::Mvs = args.backend;
-    let progress = Bar::new();
+    let progress = Bar::with_ctrl_c();
     let result = reconstruct::reconstruct_mvs(&args.capture_dir, &options, &progress);
     progress.bar.finish_and_clear();
     let result = result?;

@@ -1,0 +1,71 @@
+//! `twinspect demo` reduced for CI: the dog scene with half-size images,
+//! flown twice (reference and damaged) by the agent against the simulator,
+//! reconstructed, stored, inspected and scored against the simulator's
+//! truth. The full-size figures of all three scenes come from the README's
+//! main-job command.
+
+use std::sync::Mutex;
+
+use twinspect::demo::{self, DemoConfig, Narrator};
+use twinspect::reconstruct::{Preset, Progress, Silent};
+use twinspect::store::Store;
+
+/// Records the phases in the order they ended.
+struct Phases(Mutex<Vec<String>>);
+
+impl Narrator for Phases {
+    fn begin(&self, _scene: &str, _phase: &str) {}
+
+    fn end(&self, scene: &str, phase: &str, seconds: f64, detail: &str) {
+        println!("{scene} {phase}: {seconds:.1} s, {detail}");
+        self.0.lock().unwrap().push(phase.to_string());
+    }
+
+    fn progress(&self) -> &dyn Progress {
+        &Silent
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_dog_demo_finds_its_missing_tail_with_no_false_defect_and_records_the_inspection() {
+    let out = tempfile::tempdir().unwrap();
+    let mut store = Store::open(&out.path().join("store")).unwrap();
+    let config = DemoConfig {
+        out_dir: out.path().join("dog"),
+        time_scale: 5.0,
+        preset: Preset::Fast,
+        mqtt_url: None,
+        image_scale: 0.5,
+    };
+    let phases = Phases(Mutex::new(Vec::new()));
+    let summary = demo::run_scene("dog", &config, &mut store, &phases).await.unwrap();
+    println!("{}", serde_json::to_string_pretty(&summary).unwrap());
+
+    assert_eq!(
+        *phases.0.lock().unwrap(),
+        [
+            "plan",
+            "fly reference",
+            "reconstruct reference",
+            "store baseline",
+            "fly damaged",
+            "reconstruct current",
+            "inspect"
+        ]
+    );
+    assert!(summary.expected_defects >= 1, "{summary:?}");
+    assert_eq!(summary.found_defects, summary.expected_defects, "missed: {:?}", summary.defects.missed);
+    assert_eq!(summary.false_defects, 0, "{:?}", summary.defects.defects);
+    assert!(summary.point_precision > 0.8 && summary.point_recall > 0.8, "{summary:?}");
+
+    // The store holds the asset, its baseline (the reference flight's
+    // cloud) and the inspection with its defects.
+    let baseline = store.baseline("sim-dog").unwrap();
+    assert_eq!(baseline.model.source.as_deref(), Some(config.out_dir.join("reference").display().to_string().as_str()));
+    let inspections = store.inspections("sim-dog").unwrap();
+    assert_eq!(inspections.len(), 1);
+    assert_eq!(inspections[0].defects.len(), summary.defects.defects.len());
+    for file in ["report.json", "report.html", "deviation.ply"] {
+        assert!(summary.report_dir.join(file).is_file(), "{file} missing");
+    }
+}
