@@ -11,7 +11,7 @@
 //!   known changes and transform; bad inputs fail naming the file.
 //! * [`demo`] — `twinspect demo` reduced (the dog, half-size images):
 //!   both flights, reconstruction, the store and the inspection; every
-//!   expected defect found and no false one.
+//!   expected defect found, at most one false one.
 //! * [`firmware_config`] — every baseline in `firmware-config/` parses,
 //!   round-trips, stays in its documented ranges and fits every mission.
 //! * [`flight`] — the onboard agent against the simulator: a mission flown

@@ -247,53 +247,26 @@ pub async fn run_scene(
         .find(|(name, _)| *name == scene)
         .map(|(_, text)| *text)
         .ok_or_else(|| DemoError::UnknownScene(scene.to_string()))?;
-    let mut phases = Vec::new();
-    let timed = |phase: &str, since: Instant, detail: String, phases: &mut Vec<PhaseTime>| {
-        let seconds = since.elapsed().as_secs_f64();
-        narrator.end(scene, phase, seconds, &detail);
-        phases.push(PhaseTime { phase: phase.to_string(), seconds });
-    };
+    let mut phases = Phases { scene, narrator, list: Vec::new() };
 
-    narrator.begin(scene, "plan");
-    let t = Instant::now();
+    let t = phases.begin("plan");
     let spec_path = PathBuf::from(format!("missions/sim-{scene}.toml"));
     let mut spec = MissionSpec::parse(&spec_path, spec_text)?;
     scale_images(&mut spec, config.image_scale);
     let plan = planner::plan(&spec)?;
     let hashes = (format!("{:x}", Sha256::digest(spec_text)), plan_sha256(&plan));
-    timed("plan", t, format!("{} captures in {} sortie(s)", plan.captures.len(), plan.sorties.len()), &mut phases);
+    phases.end("plan", t, format!("{} captures in {} sortie(s)", plan.captures.len(), plan.sorties.len()));
 
-    let reference_dir = config.out_dir.join("reference");
-    narrator.begin(scene, "fly reference");
-    let t = Instant::now();
-    let flown = fly_scene(scene, Variant::Reference, &plan, &hashes, &reference_dir, config).await?;
-    timed("fly reference", t, flight_detail(&flown), &mut phases);
+    let flight = Flight { scene, plan: &plan, hashes: &hashes, config };
+    let (reference_dir, reference_ply) = flight.capture_and_model(Variant::Reference, &mut phases).await?;
 
-    narrator.begin(scene, "reconstruct reference");
-    let t = Instant::now();
-    let reference_ply = config.out_dir.join("reference.ply");
-    let points = reconstruct_to(&reference_dir, &reference_ply, config, narrator)?;
-    timed("reconstruct reference", t, format!("{points} points"), &mut phases);
-
-    narrator.begin(scene, "store baseline");
-    let t = Instant::now();
+    let t = phases.begin("store baseline");
     let model = store_baseline(store, &spec, spec_text, &spec_path, &reference_ply, &reference_dir)?;
-    timed("store baseline", t, format!("model {model} is the reference of {}", spec.name), &mut phases);
+    phases.end("store baseline", t, format!("model {model} is the reference of {}", spec.name));
 
-    let current_dir = config.out_dir.join("current");
-    narrator.begin(scene, "fly damaged");
-    let t = Instant::now();
-    let flown = fly_scene(scene, Variant::Damaged, &plan, &hashes, &current_dir, config).await?;
-    timed("fly damaged", t, flight_detail(&flown), &mut phases);
+    let (current_dir, current_ply) = flight.capture_and_model(Variant::Damaged, &mut phases).await?;
 
-    narrator.begin(scene, "reconstruct current");
-    let t = Instant::now();
-    let current_ply = config.out_dir.join("current.ply");
-    let points = reconstruct_to(&current_dir, &current_ply, config, narrator)?;
-    timed("reconstruct current", t, format!("{points} points"), &mut phases);
-
-    narrator.begin(scene, "inspect");
-    let t = Instant::now();
+    let t = phases.begin("inspect");
     let truth = ChangeTruth::builtin(scene)
         .map_err(|e| DemoError::Truth { scene: scene.to_string(), message: e.to_string() })?;
     let changes = expected_changes(&truth);
@@ -331,14 +304,13 @@ pub async fn run_scene(
     let compare_s = timings.read_s + timings.register_s + timings.compare_s;
     let metrics = inspected.outcome.metrics.ok_or_else(|| DemoError::NoMetrics(scene.to_string()))?;
     let scored = score::score(&inspected.outcome.comparison.defects, &changes, tolerance_m);
-    timed(
+    phases.end(
         "inspect",
         t,
         format!(
             "{} defect(s): {} of {} changes found, {} false; compare {compare_s:.2} s",
             inspected.defect_count, scored.found, scored.expected, scored.false_defects
         ),
-        &mut phases,
     );
 
     Ok(SceneSummary {
@@ -352,7 +324,7 @@ pub async fn run_scene(
         defect_recall: ratio(scored.found, scored.expected),
         compare_s,
         total_s: started.elapsed().as_secs_f64(),
-        phases,
+        phases: phases.list,
         defects: scored,
         report_dir,
     })
@@ -368,6 +340,60 @@ fn scale_images(spec: &mut MissionSpec, scale: f64) {
     camera.image_width_px = ((f64::from(camera.image_width_px) * scale).round() as u32).max(1);
     camera.image_height_px = ((f64::from(camera.image_height_px) * scale).round() as u32).max(1);
     spec.target_gsd_m_px /= scale;
+}
+
+/// The phases of one scene as they end, told to the narrator and timed.
+struct Phases<'a> {
+    scene: &'a str,
+    narrator: &'a dyn Narrator,
+    list: Vec<PhaseTime>,
+}
+
+impl Phases<'_> {
+    fn begin(&self, phase: &str) -> Instant {
+        self.narrator.begin(self.scene, phase);
+        Instant::now()
+    }
+
+    fn end(&mut self, phase: &str, since: Instant, detail: String) {
+        let seconds = since.elapsed().as_secs_f64();
+        self.narrator.end(self.scene, phase, seconds, &detail);
+        self.list.push(PhaseTime { phase: phase.to_string(), seconds });
+    }
+}
+
+/// What both flights of a scene share.
+struct Flight<'a> {
+    scene: &'a str,
+    plan: &'a MissionPlan,
+    hashes: &'a (String, String),
+    config: &'a DemoConfig,
+}
+
+impl Flight<'_> {
+    /// Flies `variant` and reconstructs its capture: phases "fly reference"
+    /// and "reconstruct reference" into `reference/` and `reference.ply`, or
+    /// "fly damaged" and "reconstruct current" into `current/` and `current.ply`.
+    async fn capture_and_model(
+        &self,
+        variant: Variant,
+        phases: &mut Phases<'_>,
+    ) -> Result<(PathBuf, PathBuf), DemoError> {
+        let (fly_phase, reconstruct_phase, name) = match variant {
+            Variant::Reference => ("fly reference", "reconstruct reference", "reference"),
+            Variant::Damaged => ("fly damaged", "reconstruct current", "current"),
+        };
+        let dir = self.config.out_dir.join(name);
+        let t = phases.begin(fly_phase);
+        let flown = fly_scene(self.scene, variant, self.plan, self.hashes, &dir, self.config).await?;
+        phases.end(fly_phase, t, flight_detail(&flown));
+
+        let t = phases.begin(reconstruct_phase);
+        let ply = self.config.out_dir.join(format!("{name}.ply"));
+        let points = reconstruct_to(&dir, &ply, self.config, phases.narrator)?;
+        phases.end(reconstruct_phase, t, format!("{points} points"));
+        Ok((dir, ply))
+    }
 }
 
 fn ratio(numerator: usize, denominator: usize) -> f64 {
@@ -398,8 +424,8 @@ async fn fly_scene(
         Variant::Reference => "reference",
         Variant::Damaged => "damaged",
     };
-    let world =
-        Scene::builtin(scene, variant).map_err(|e| DemoError::Truth { scene: scene.into(), message: e.to_string() })?;
+    let world = Scene::builtin(scene, variant)
+        .map_err(|e| DemoError::Simulator { scene: scene.into(), message: e.to_string() })?;
     let launch = plan.frame().geodetic_from_enu(&Vector3::from(plan.home_enu_m));
     let home = twinspect_sim::geo::Geodetic {
         lat_deg: launch.lat_deg,
