@@ -126,7 +126,7 @@ pub struct SceneSummary {
     pub point_precision: f64,
     /// Point-level recall.
     pub point_recall: f64,
-    /// Defect-level precision (defects on a changed region / defects).
+    /// Defect-level precision (defects that found a change / defects).
     pub defect_precision: f64,
     /// Defect-level recall (changes found / changes).
     pub defect_recall: f64,
@@ -320,7 +320,7 @@ pub async fn run_scene(
         false_defects: scored.false_defects,
         point_precision: metrics.points.precision,
         point_recall: metrics.points.recall,
-        defect_precision: metrics.defects.precision,
+        defect_precision: ratio(scored.defects.len() - scored.false_defects, scored.defects.len()),
         defect_recall: ratio(scored.found, scored.expected),
         compare_s,
         total_s: started.elapsed().as_secs_f64(),
