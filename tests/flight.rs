@@ -538,6 +538,11 @@ async fn the_sim_dog_mission_reports_over_mqtt_through_a_broker_restart_and_obey
     })
     .await;
     assert_eq!(log.last().unwrap().payload["accepted"], false, "{:?}", log.last());
+    // An image exposed just before the hold may still be on its way
+    // (report, file, tagging and a synced write, slower on a loaded
+    // machine): let it land, then no frame may arrive while paused (the
+    // mission, flying on, would shoot one every 1–2 s of sim time).
+    tokio::time::sleep(Duration::from_millis(1500)).await;
     let stored_while_paused = journal_frames(&dataset_dir);
     tokio::time::sleep(Duration::from_secs(2)).await;
     assert_eq!(journal_frames(&dataset_dir), stored_while_paused, "captures went on while paused");
