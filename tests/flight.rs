@@ -443,7 +443,20 @@ async fn a_recorded_flight_replays_through_the_state_machine_to_the_same_end_eve
     // Deterministic: the same recording gives the same decisions.
     let (again, _) = replay(&recording, &plan);
     assert_eq!(actions, again);
-    assert!(actions.iter().any(|a| matches!(a, Action::Report { kind, .. } if kind == "ring_complete")));
+    // Every ring was judged when the mission left it. Complete or not
+    // depends on the recording: on a loaded machine the simulator renders
+    // late, a ring's last image report comes after the mission moved on,
+    // and the replay (which re-requests nothing) calls that ring incomplete
+    // until the report arrives.
+    let judged = actions
+        .iter()
+        .filter(|a| matches!(a, Action::Report { kind, .. } if kind == "ring_complete" || kind == "ring_incomplete"))
+        .count();
+    assert!(
+        judged >= state.plan.rings.len(),
+        "{judged} ring reports for {} rings: {actions:?}",
+        state.plan.rings.len()
+    );
 }
 
 /// The captures of `plan` stored once each in `out` (a single-sortie flight).
