@@ -425,7 +425,10 @@ async fn a_recorded_flight_replays_through_the_state_machine_to_the_same_end_eve
     let plan = tower_plan();
     let out = tempfile::tempdir().unwrap();
     let tlog = out.path().join("flight.tlog");
-    let sim = spawn_sim(&plan, SimConfig { time_scale: 5.0, tlog: Some(tlog.clone()), ..SimConfig::default() }).await;
+    // Slower than the other flights: the replay re-requests nothing, so it
+    // needs each image report recorded before the mission leaves its ring,
+    // and a loaded machine renders 5× real time late.
+    let sim = spawn_sim(&plan, SimConfig { time_scale: 2.5, tlog: Some(tlog.clone()), ..SimConfig::default() }).await;
     let vehicle = connect(&sim).await;
     let summary = fly(vehicle, fly_config(plan.clone(), &out.path().join("capture")), None).await.unwrap();
     // Two more heartbeats into the recording: the disarmed one the agent
