@@ -87,6 +87,7 @@ mod tests {
             Isometry3::from_parts(Translation3::from(eye), UnitQuaternion::from_rotation_matrix(&rotation));
         View {
             file_path: String::new(),
+            frame_index: 0,
             camera: Pinhole { width_px: 4, height_px: 4, fx_px: 4.0, fy_px: 4.0, cx_px: 2.0, cy_px: 2.0 },
             camera_from_world: world_from_camera.inverse(),
             gray: Vec::new(),

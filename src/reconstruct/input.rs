@@ -96,6 +96,8 @@ impl Distortion {
 pub struct View {
     /// `file_path` as written in transforms.json.
     pub file_path: String,
+    /// The frame's index in transforms.json's `frames` list.
+    pub frame_index: usize,
     /// The pinhole camera of `gray` and `rgb` (after undistortion and scaling).
     pub camera: Pinhole,
     /// World (the dataset's frame) to camera, OpenCV axes.
@@ -219,11 +221,20 @@ pub fn world_from_opencv_camera(matrix: &Matrix4<f64>) -> Result<Isometry3<f64>,
         return Err("transform_matrix's upper 3 × 3 is not a rotation".into());
     }
     let opengl_from_opencv = Matrix3::from_diagonal(&Vector3::new(1.0, -1.0, -1.0));
-    let world_from_camera = Rotation3::from_matrix(&(rotation * opengl_from_opencv));
     Ok(Isometry3::from_parts(
         Translation3::new(matrix[(0, 3)], matrix[(1, 3)], matrix[(2, 3)]),
-        UnitQuaternion::from_rotation_matrix(&world_from_camera),
+        nearest_rotation(&(rotation * opengl_from_opencv)),
     ))
+}
+
+/// The rotation nearest a near-orthonormal matrix. nalgebra's
+/// `Rotation3::from_matrix` iterates from the identity and stays there for
+/// a rotation of exactly 180° (a camera facing the other way), so the
+/// iteration starts from the matrix's own quaternion (Shepperd's method).
+pub fn nearest_rotation(matrix: &Matrix3<f64>) -> UnitQuaternion<f64> {
+    let guess = Rotation3::from_matrix_unchecked(*matrix);
+    let guess = UnitQuaternion::from_rotation_matrix(&guess).to_rotation_matrix();
+    UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_eps(matrix, 1e-12, 100, guess))
 }
 
 fn matrix_of(frame: &Value) -> Result<Matrix4<f64>, String> {
@@ -245,7 +256,13 @@ fn matrix_of(frame: &Value) -> Result<Matrix4<f64>, String> {
 /// Reads `transforms.json` in `dir` and every frame's image, scaled so its
 /// longer side is at most `max_side_px` (and undistorted).
 pub fn read_capture(dir: &Path, max_side_px: u32) -> Result<Capture, InputError> {
-    let transforms_path = dir.join("transforms.json");
+    read_capture_from(dir, "transforms.json", max_side_px)
+}
+
+/// As [`read_capture`], from a transforms file of another name in `dir`
+/// (image paths stay relative to `dir`).
+pub fn read_capture_from(dir: &Path, transforms_name: &str, max_side_px: u32) -> Result<Capture, InputError> {
+    let transforms_path = dir.join(transforms_name);
     let text = std::fs::read_to_string(&transforms_path)
         .map_err(|source| InputError::Read { path: transforms_path.clone(), source })?;
     let format = |message: String| InputError::Format { path: transforms_path.clone(), message };
@@ -276,7 +293,7 @@ pub fn read_capture(dir: &Path, max_side_px: u32) -> Result<Capture, InputError>
                 .iter()
                 .map(|p| (0.299 * f32::from(p[0]) + 0.587 * f32::from(p[1]) + 0.114 * f32::from(p[2])) / 255.0)
                 .collect();
-            Ok(View { file_path, camera, camera_from_world: world_from_camera.inverse(), gray, rgb })
+            Ok(View { file_path, frame_index: i, camera, camera_from_world: world_from_camera.inverse(), gray, rgb })
         })
         .collect();
     let mut views = Vec::new();
@@ -389,6 +406,13 @@ mod tests {
         let down = world_from_camera.rotation * Vector3::y();
         assert!((forward - Vector3::new(0.0, 0.0, -1.0)).norm() < 1e-12);
         assert!((down - Vector3::new(0.0, -1.0, 0.0)).norm() < 1e-12);
+    }
+
+    #[test]
+    fn a_camera_turned_half_way_round_keeps_its_rotation() {
+        let half_turn = Matrix3::from_diagonal(&Vector3::new(-1.0, 1.0, -1.0));
+        let q = nearest_rotation(&half_turn);
+        assert!((q.to_rotation_matrix().into_inner() - half_turn).norm() < 1e-12);
     }
 
     #[test]
