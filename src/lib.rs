@@ -72,6 +72,7 @@ pub mod link;
 pub mod mission;
 pub mod mqtt;
 pub mod reconstruct;
+pub mod refine;
 pub mod registration;
 pub mod report;
 pub mod store;

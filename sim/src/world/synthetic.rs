@@ -57,16 +57,68 @@ pub fn write_capture(
     poses: &[Isometry3<f64>],
     dir: &Path,
 ) -> Result<(), String> {
+    write_capture_reported(scene, intrinsics, poses, poses, dir)
+}
+
+/// Navigation error of a degraded capture: a bias every frame shares and
+/// independent Gaussian noise per frame, as GNSS without RTK and an
+/// attitude estimate give.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NavigationError {
+    /// Shared position bias, metres (ENU).
+    pub bias_m: Vector3<f64>,
+    /// Position noise per axis, metres (one σ).
+    pub noise_m: f64,
+    /// Attitude noise about each camera axis, degrees (one σ).
+    pub attitude_noise_deg: f64,
+    /// Seed of the noise.
+    pub seed: u64,
+}
+
+/// `world_from_camera` poses with `error` applied: what telemetry would
+/// have reported for them.
+pub fn degrade(world_from_camera: &[Isometry3<f64>], error: &NavigationError) -> Vec<Isometry3<f64>> {
+    let mut rng = ChaCha8Rng::seed_from_u64(error.seed);
+    let mut normal = || {
+        // Box–Muller: rand_distr is not needed for three numbers a frame.
+        let (u1, u2): (f64, f64) = (rng.random::<f64>().max(1e-300), rng.random());
+        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+    };
+    world_from_camera
+        .iter()
+        .map(|pose| {
+            let noise = Vector3::new(normal(), normal(), normal()) * error.noise_m;
+            let tilt = Vector3::new(normal(), normal(), normal()) * error.attitude_noise_deg.to_radians();
+            Isometry3::from_parts(
+                nalgebra::Translation3::from(pose.translation.vector + error.bias_m + noise),
+                pose.rotation * nalgebra::UnitQuaternion::from_scaled_axis(tilt),
+            )
+        })
+        .collect()
+}
+
+/// Renders at the `true_poses` but writes the `reported_poses` (same
+/// length) into transforms.json: a capture with degraded navigation.
+pub fn write_capture_reported(
+    scene: &Scene,
+    intrinsics: &CameraIntrinsics,
+    true_poses: &[Isometry3<f64>],
+    reported_poses: &[Isometry3<f64>],
+    dir: &Path,
+) -> Result<(), String> {
+    if true_poses.len() != reported_poses.len() {
+        return Err(format!("{} true poses but {} reported", true_poses.len(), reported_poses.len()));
+    }
     let images = dir.join("images");
     std::fs::create_dir_all(&images).map_err(|e| format!("{}: {e}", images.display()))?;
     let options = RenderOptions::default();
-    let mut frames = Vec::with_capacity(poses.len());
-    for (i, pose) in poses.iter().enumerate() {
+    let mut frames = Vec::with_capacity(true_poses.len());
+    for (i, (pose, reported)) in true_poses.iter().zip(reported_poses).enumerate() {
         let file = format!("images/{i:04}.png");
         let image = scene.render(intrinsics, pose, &options);
         image.save(dir.join(&file)).map_err(|e| format!("{file}: {e}"))?;
         let opengl_from_opencv = Matrix4::from_diagonal(&nalgebra::Vector4::new(1.0, -1.0, -1.0, 1.0));
-        let matrix = pose.to_homogeneous() * opengl_from_opencv;
+        let matrix = reported.to_homogeneous() * opengl_from_opencv;
         let rows: Vec<Vec<f64>> = (0..4).map(|r| (0..4).map(|c| matrix[(r, c)]).collect()).collect();
         frames.push(json!({"file_path": file, "transform_matrix": rows}));
     }

@@ -1,0 +1,459 @@
+//! Bundle adjustment: Levenberg–Marquardt over camera poses and 3D points,
+//! minimising reprojection error under a Huber loss, with every camera's
+//! telemetry pose as a prior weighted by its uncertainty. The priors hold
+//! the solution in the georeferenced frame at true scale (no gauge
+//! freedom is left for the comparison to undo).
+//!
+//! The normal equations are solved by the Schur complement on the points
+//! (Triggs et al., "Bundle Adjustment — A Modern Synthesis"): each point's
+//! 3 × 3 block is eliminated and the reduced camera system (6 unknowns per
+//! camera, dense) is solved by Cholesky. A pose is its world-from-camera
+//! rotation R and centre c; a step perturbs R on the right (R·exp(θ)) and
+//! c additively. Residuals are in pixels.
+
+use nalgebra::{
+    DMatrix, DVector, Isometry3, Matrix2x3, Matrix3, Matrix6, Point3, Translation3, UnitQuaternion, Vector2, Vector3,
+    Vector6,
+};
+use rayon::prelude::*;
+
+/// A camera's pose as the adjustment holds it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Pose {
+    /// World-from-camera rotation (OpenCV camera axes).
+    pub world_from_camera: UnitQuaternion<f64>,
+    /// The camera centre in the world, metres.
+    pub centre_m: Vector3<f64>,
+}
+
+impl Pose {
+    /// From a camera-from-world isometry.
+    pub fn from_camera_from_world(camera_from_world: &Isometry3<f64>) -> Pose {
+        let world_from_camera = camera_from_world.inverse();
+        Pose { world_from_camera: world_from_camera.rotation, centre_m: world_from_camera.translation.vector }
+    }
+
+    /// As a camera-from-world isometry.
+    pub fn camera_from_world(&self) -> Isometry3<f64> {
+        Isometry3::from_parts(Translation3::from(self.centre_m), self.world_from_camera).inverse()
+    }
+
+    /// A world point in this camera's frame.
+    pub fn to_camera(&self, point: &Point3<f64>) -> Vector3<f64> {
+        self.world_from_camera.inverse() * (point.coords - self.centre_m)
+    }
+}
+
+/// How much the telemetry is trusted (one standard deviation).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PriorSigma {
+    /// Horizontal position, metres.
+    pub horizontal_m: f64,
+    /// Vertical position, metres.
+    pub vertical_m: f64,
+    /// Attitude about every axis, degrees.
+    pub attitude_deg: f64,
+}
+
+/// One observation of a point.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Observation {
+    /// The point's index.
+    pub point: usize,
+    /// The camera's index.
+    pub camera: usize,
+    /// Where it was seen: normalised image coordinates (x/z, y/z).
+    pub ray: Vector2<f64>,
+}
+
+/// The adjustment's settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BundleParams {
+    /// Most LM iterations.
+    pub max_iterations: usize,
+    /// Huber's threshold, pixels: residuals beyond it count linearly.
+    pub huber_px: f64,
+}
+
+/// What the adjustment did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BundleSummary {
+    /// Iterations run.
+    pub iterations: usize,
+    /// Robust cost before and after.
+    pub initial_cost: f64,
+    /// Robust cost at the end.
+    pub final_cost: f64,
+    /// Whether it stopped because the cost stopped falling (not at the limit).
+    pub converged: bool,
+}
+
+/// The problem: poses and points are adjusted in place.
+pub struct Problem<'a> {
+    /// Camera poses (adjusted).
+    pub poses: &'a mut [Pose],
+    /// Telemetry priors, one per pose.
+    pub priors: &'a [Pose],
+    /// Prior uncertainty.
+    pub sigma: PriorSigma,
+    /// Focal lengths (fx, fy) per camera, pixels: residuals are in pixels.
+    pub focal_px: &'a [(f64, f64)],
+    /// Points (adjusted).
+    pub points: &'a mut [Point3<f64>],
+    /// Observations, grouped by nothing in particular.
+    pub observations: &'a [Observation],
+}
+
+/// The pixel residual of one observation under the current state.
+pub fn residual_px(pose: &Pose, focal_px: (f64, f64), point: &Point3<f64>, ray: &Vector2<f64>) -> Option<Vector2<f64>> {
+    let p = pose.to_camera(point);
+    (p.z > 1e-6).then(|| Vector2::new(focal_px.0 * (p.x / p.z - ray.x), focal_px.1 * (p.y / p.z - ray.y)))
+}
+
+fn huber_cost(norm: f64, delta: f64) -> f64 {
+    if norm <= delta { 0.5 * norm * norm } else { delta * (norm - 0.5 * delta) }
+}
+
+/// Behind-camera observations cost as much as a far outlier, so a step
+/// that pushes a point behind a camera is never taken.
+const BEHIND_CAMERA_PX: f64 = 1e3;
+
+fn prior_residual(pose: &Pose, prior: &Pose, sigma: &PriorSigma) -> Vector6<f64> {
+    let rotation = (prior.world_from_camera.inverse() * pose.world_from_camera).scaled_axis();
+    let d = pose.centre_m - prior.centre_m;
+    let s = sigma.attitude_deg.to_radians();
+    Vector6::new(
+        rotation.x / s,
+        rotation.y / s,
+        rotation.z / s,
+        d.x / sigma.horizontal_m,
+        d.y / sigma.horizontal_m,
+        d.z / sigma.vertical_m,
+    )
+}
+
+fn cost(problem: &Problem, poses: &[Pose], points: &[Point3<f64>], huber_px: f64) -> f64 {
+    let reprojection: f64 = problem
+        .observations
+        .par_iter()
+        .map(|o| match residual_px(&poses[o.camera], problem.focal_px[o.camera], &points[o.point], &o.ray) {
+            Some(r) => huber_cost(r.norm(), huber_px),
+            None => huber_cost(BEHIND_CAMERA_PX, huber_px),
+        })
+        .sum();
+    let prior: f64 =
+        poses.iter().zip(problem.priors).map(|(p, q)| 0.5 * prior_residual(p, q, &problem.sigma).norm_squared()).sum();
+    reprojection + prior
+}
+
+/// Per-observation Jacobian blocks and weighted residual.
+struct Linearised {
+    camera: usize,
+    /// ∂r/∂(θ, c), 2 × 6.
+    j_camera: nalgebra::Matrix2x6<f64>,
+    /// ∂r/∂X, 2 × 3.
+    j_point: Matrix2x3<f64>,
+    residual: Vector2<f64>,
+    weight: f64,
+}
+
+fn linearise(problem: &Problem, o: &Observation, huber_px: f64) -> Option<Linearised> {
+    let pose = &problem.poses[o.camera];
+    let point = &problem.points[o.point];
+    let xc = pose.to_camera(point);
+    if xc.z <= 1e-6 {
+        return None;
+    }
+    let (fx, fy) = problem.focal_px[o.camera];
+    let (x, y, z) = (xc.x, xc.y, xc.z);
+    let residual = Vector2::new(fx * (x / z - o.ray.x), fy * (y / z - o.ray.y));
+    let d_r_d_xc = Matrix2x3::new(fx / z, 0.0, -fx * x / (z * z), 0.0, fy / z, -fy * y / (z * z));
+    let r_t = pose.world_from_camera.inverse().to_rotation_matrix().into_inner();
+    let skew = xc.cross_matrix();
+    let mut j_camera = nalgebra::Matrix2x6::zeros();
+    j_camera.fixed_view_mut::<2, 3>(0, 0).copy_from(&(d_r_d_xc * skew));
+    j_camera.fixed_view_mut::<2, 3>(0, 3).copy_from(&(-d_r_d_xc * r_t));
+    let j_point = d_r_d_xc * r_t;
+    let norm = residual.norm();
+    let weight = if norm <= huber_px { 1.0 } else { huber_px / norm };
+    Some(Linearised { camera: o.camera, j_camera, j_point, residual, weight })
+}
+
+/// Runs Levenberg–Marquardt to convergence or the iteration limit.
+pub fn adjust(problem: &mut Problem, params: &BundleParams) -> BundleSummary {
+    let n_cameras = problem.poses.len();
+    let n_points = problem.points.len();
+    let mut observations_of: Vec<Vec<usize>> = vec![Vec::new(); n_points];
+    for (k, o) in problem.observations.iter().enumerate() {
+        observations_of[o.point].push(k);
+    }
+    let mut lambda = 1e-3;
+    let initial_cost = cost(problem, problem.poses, problem.points, params.huber_px);
+    let mut current = initial_cost;
+    let mut iterations = 0;
+    let mut converged = false;
+    while iterations < params.max_iterations {
+        iterations += 1;
+        let lin: Vec<Option<Linearised>> =
+            problem.observations.par_iter().map(|o| linearise(problem, o, params.huber_px)).collect();
+        // Camera blocks and gradients.
+        let mut u = vec![Matrix6::<f64>::zeros(); n_cameras];
+        let mut g_camera = vec![Vector6::<f64>::zeros(); n_cameras];
+        for l in lin.iter().flatten() {
+            u[l.camera] += l.j_camera.transpose() * l.j_camera * l.weight;
+            g_camera[l.camera] += l.j_camera.transpose() * l.residual * l.weight;
+        }
+        let sigma = problem.sigma;
+        let s_rot = sigma.attitude_deg.to_radians();
+        let prior_information = Vector6::new(
+            1.0 / s_rot,
+            1.0 / s_rot,
+            1.0 / s_rot,
+            1.0 / sigma.horizontal_m,
+            1.0 / sigma.horizontal_m,
+            1.0 / sigma.vertical_m,
+        );
+        for i in 0..n_cameras {
+            let r = prior_residual(&problem.poses[i], &problem.priors[i], &sigma);
+            for k in 0..6 {
+                u[i][(k, k)] += prior_information[k] * prior_information[k];
+                g_camera[i][k] += prior_information[k] * r[k];
+            }
+        }
+        // Point blocks, damped, and their share of the reduced system.
+        let dim = 6 * n_cameras;
+        let damp6 = |m: &Matrix6<f64>| {
+            let mut d = *m;
+            for k in 0..6 {
+                d[(k, k)] += lambda * m[(k, k)].max(1e-9);
+            }
+            d
+        };
+        let point_terms: Vec<Option<(Matrix3<f64>, Vector3<f64>)>> = observations_of
+            .par_iter()
+            .map(|ks| {
+                let mut v = Matrix3::zeros();
+                let mut g = Vector3::zeros();
+                for &k in ks {
+                    if let Some(l) = &lin[k] {
+                        v += l.j_point.transpose() * l.j_point * l.weight;
+                        g += l.j_point.transpose() * l.residual * l.weight;
+                    }
+                }
+                for k in 0..3 {
+                    v[(k, k)] += lambda * v[(k, k)].max(1e-9);
+                }
+                v.try_inverse().map(|v_inv| (v_inv, g))
+            })
+            .collect();
+        let mut s = DMatrix::<f64>::zeros(dim, dim);
+        let mut rhs = DVector::<f64>::zeros(dim);
+        for i in 0..n_cameras {
+            s.fixed_view_mut::<6, 6>(6 * i, 6 * i).copy_from(&damp6(&u[i]));
+            rhs.fixed_rows_mut::<6>(6 * i).copy_from(&(-g_camera[i]));
+        }
+        for (ks, term) in observations_of.iter().zip(&point_terms) {
+            let Some((v_inv, g_point)) = term else { continue };
+            let blocks: Vec<(usize, nalgebra::Matrix6x3<f64>)> = ks
+                .iter()
+                .filter_map(|&k| lin[k].as_ref())
+                .map(|l| (l.camera, l.j_camera.transpose() * l.j_point * l.weight))
+                .collect();
+            for (a, w_a) in &blocks {
+                let w_v = w_a * v_inv;
+                let mut target_rhs = rhs.fixed_rows_mut::<6>(6 * a);
+                target_rhs += w_v * g_point;
+                for (b, w_b) in &blocks {
+                    let block = w_v * w_b.transpose();
+                    let mut target = s.fixed_view_mut::<6, 6>(6 * a, 6 * b);
+                    target -= block;
+                }
+            }
+        }
+        let Some(cholesky) = s.cholesky() else {
+            lambda *= 10.0;
+            if lambda > 1e12 {
+                break;
+            }
+            continue;
+        };
+        let d_camera = cholesky.solve(&rhs);
+        // Back-substitute each point's step and try the update.
+        let mut poses: Vec<Pose> = problem.poses.to_vec();
+        for (i, pose) in poses.iter_mut().enumerate() {
+            let step = d_camera.fixed_rows::<6>(6 * i);
+            let theta = Vector3::new(step[0], step[1], step[2]);
+            pose.world_from_camera *= UnitQuaternion::from_scaled_axis(theta);
+            pose.centre_m += Vector3::new(step[3], step[4], step[5]);
+        }
+        let points: Vec<Point3<f64>> = observations_of
+            .par_iter()
+            .zip(&point_terms)
+            .enumerate()
+            .map(|(j, (ks, term))| {
+                let Some((v_inv, g_point)) = term else { return problem.points[j] };
+                let mut rhs_point = -g_point;
+                for &k in ks {
+                    if let Some(l) = &lin[k] {
+                        let step = d_camera.fixed_rows::<6>(6 * l.camera);
+                        rhs_point -= l.j_point.transpose() * l.j_camera * step * l.weight;
+                    }
+                }
+                problem.points[j] + v_inv * rhs_point
+            })
+            .collect();
+        let candidate = cost(problem, &poses, &points, params.huber_px);
+        if candidate.is_finite() && candidate < current {
+            let relative = (current - candidate) / current.max(1e-300);
+            problem.poses.copy_from_slice(&poses);
+            problem.points.copy_from_slice(&points);
+            current = candidate;
+            lambda = (lambda / 3.0).max(1e-9);
+            if relative < 1e-7 {
+                converged = true;
+                break;
+            }
+        } else {
+            lambda *= 4.0;
+            if lambda > 1e10 {
+                converged = true;
+                break;
+            }
+        }
+    }
+    BundleSummary { iterations, initial_cost, final_cost: current, converged }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::reconstruct::input::nearest_rotation;
+    use crate::refine::rng::SplitMix64;
+
+    /// Cameras on a circle of radius 10 m looking at the origin, points in
+    /// a 4 m cube about it.
+    fn scene(n_cameras: usize, n_points: usize, rng: &mut SplitMix64) -> (Vec<Pose>, Vec<Point3<f64>>) {
+        let poses = (0..n_cameras)
+            .map(|i| {
+                let a = 2.0 * std::f64::consts::PI * i as f64 / n_cameras as f64;
+                let centre = Vector3::new(10.0 * a.cos(), 10.0 * a.sin(), 2.0);
+                let forward = (-centre).normalize();
+                let right = forward.cross(&Vector3::z()).normalize();
+                let down = forward.cross(&right);
+                let m = Matrix3::from_columns(&[right, down, forward]);
+                Pose { world_from_camera: nearest_rotation(&m), centre_m: centre }
+            })
+            .collect();
+        let points = (0..n_points)
+            .map(|_| Point3::new(rng.uniform() * 4.0 - 2.0, rng.uniform() * 4.0 - 2.0, rng.uniform() * 4.0))
+            .collect();
+        (poses, points)
+    }
+
+    #[test]
+    fn the_analytic_jacobians_match_finite_differences_of_the_update_rule() {
+        let pose = Pose {
+            world_from_camera: UnitQuaternion::from_euler_angles(0.3, -0.2, 1.1),
+            centre_m: Vector3::new(1.0, -2.0, 0.5),
+        };
+        let point = pose.world_from_camera * Vector3::new(0.4, -0.3, 6.0) + pose.centre_m;
+        let mut poses = [pose];
+        let mut points = [Point3::from(point)];
+        let observations = [Observation { point: 0, camera: 0, ray: Vector2::new(0.01, 0.02) }];
+        let focal = [(500.0, 480.0)];
+        let problem = Problem {
+            poses: &mut poses,
+            priors: &[pose],
+            sigma: PriorSigma { horizontal_m: 1.0, vertical_m: 1.0, attitude_deg: 1.0 },
+            focal_px: &focal,
+            points: &mut points,
+            observations: &observations,
+        };
+        let l = linearise(&problem, &observations[0], 10.0).unwrap();
+        let h = 1e-6;
+        let r0 = residual_px(&pose, focal[0], &points[0], &observations[0].ray).unwrap();
+        for k in 0..6 {
+            let mut step = Vector6::zeros();
+            step[k] = h;
+            let moved = Pose {
+                world_from_camera: pose.world_from_camera
+                    * UnitQuaternion::from_scaled_axis(Vector3::new(step[0], step[1], step[2])),
+                centre_m: pose.centre_m + Vector3::new(step[3], step[4], step[5]),
+            };
+            let numeric = (residual_px(&moved, focal[0], &points[0], &observations[0].ray).unwrap() - r0) / h;
+            assert!(
+                (numeric - l.j_camera.column(k)).norm() < 1e-3,
+                "camera column {k}: {numeric} vs {}",
+                l.j_camera.column(k)
+            );
+        }
+        for k in 0..3 {
+            let mut moved = points[0];
+            moved[k] += h;
+            let numeric = (residual_px(&pose, focal[0], &moved, &observations[0].ray).unwrap() - r0) / h;
+            assert!((numeric - l.j_point.column(k)).norm() < 1e-3, "point column {k}");
+        }
+    }
+
+    #[test]
+    fn noisy_poses_and_points_are_pulled_back_onto_the_images_and_the_priors_hold_the_frame() {
+        let mut rng = SplitMix64::new(5);
+        let (truth, points_truth) = scene(24, 300, &mut rng);
+        let focal = vec![(500.0, 500.0); truth.len()];
+        let mut observations = Vec::new();
+        for (j, p) in points_truth.iter().enumerate() {
+            for (i, pose) in truth.iter().enumerate() {
+                let c = pose.to_camera(p);
+                let (u, v) = (c.x / c.z, c.y / c.z);
+                // Seen by cameras whose view it is in (about ±25° off axis), with 0.3 px noise.
+                if c.z > 0.0 && u.abs() < 0.45 && v.abs() < 0.35 {
+                    let noise = Vector2::new(rng.gaussian(), rng.gaussian()) * (0.3 / 500.0);
+                    observations.push(Observation { point: j, camera: i, ray: Vector2::new(u, v) + noise });
+                }
+            }
+        }
+        // Priors: 0.3 m and 1° of noise about the truth.
+        let priors: Vec<Pose> = truth
+            .iter()
+            .map(|t| Pose {
+                world_from_camera: t.world_from_camera
+                    * UnitQuaternion::from_scaled_axis(
+                        Vector3::new(rng.gaussian(), rng.gaussian(), rng.gaussian()) * 1f64.to_radians(),
+                    ),
+                centre_m: t.centre_m + Vector3::new(rng.gaussian(), rng.gaussian(), rng.gaussian()) * 0.3,
+            })
+            .collect();
+        let mut poses = priors.clone();
+        let mut points: Vec<Point3<f64>> = points_truth
+            .iter()
+            .map(|p| p + Vector3::new(rng.gaussian(), rng.gaussian(), rng.gaussian()) * 0.1)
+            .collect();
+        let sigma = PriorSigma { horizontal_m: 0.3, vertical_m: 0.3, attitude_deg: 1.0 };
+        let mut problem = Problem {
+            poses: &mut poses,
+            priors: &priors,
+            sigma,
+            focal_px: &focal,
+            points: &mut points,
+            observations: &observations,
+        };
+        let summary = adjust(&mut problem, &BundleParams { max_iterations: 60, huber_px: 2.0 });
+        assert!(summary.final_cost < summary.initial_cost * 0.01, "{summary:?}");
+        let errors: Vec<f64> = observations
+            .iter()
+            .map(|o| residual_px(&poses[o.camera], focal[o.camera], &points[o.point], &o.ray).unwrap().norm())
+            .collect();
+        let mean = errors.iter().sum::<f64>() / errors.len() as f64;
+        assert!(mean < 0.5, "mean reprojection {mean} px");
+        // The rig is recovered up to the priors' average error (≈ 0.3 m / √24).
+        // The rig is recovered up to the gauge the priors leave (their
+        // average error, ≈ 0.3 m / √24 in each of translation and rotation
+        // about the centre): what remains after the common offset is small.
+        let offsets: Vec<Vector3<f64>> = poses.iter().zip(&truth).map(|(p, t)| p.centre_m - t.centre_m).collect();
+        let mean_offset = offsets.iter().sum::<Vector3<f64>>() / offsets.len() as f64;
+        let worst_centre = offsets.iter().map(|o| (o - mean_offset).norm()).fold(0.0, f64::max);
+        let prior_worst = priors.iter().zip(&truth).map(|(p, t)| (p.centre_m - t.centre_m).norm()).fold(0.0, f64::max);
+        assert!(mean_offset.norm() < 0.2, "common offset {mean_offset}");
+        assert!(worst_centre < prior_worst / 10.0, "worst centre error {worst_centre} m, prior {prior_worst} m");
+    }
+}

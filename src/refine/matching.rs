@@ -1,0 +1,161 @@
+//! Which frames to match, and the descriptor matches between two frames.
+//!
+//! Candidate pairs come from the prior poses, not from all pairs: each
+//! frame is paired with its nearest frames by camera centre among those
+//! looking the same way (optical axes within a cone), as OpenSfM's and
+//! COLMAP's spatial matchers do with GNSS priors. Matches are mutual
+//! nearest neighbours by Hamming distance that pass Lowe's ratio test.
+//! Once the poses are consistent, [`match_guided`] matches again with the
+//! search limited to each keypoint's epipolar line (COLMAP's guided
+//! matching): far fewer rivals, so many more matches pass the ratio test.
+
+use nalgebra::{Isometry3, Matrix3, Vector2, Vector3};
+use rayon::prelude::*;
+
+use super::epipolar::sampson;
+use super::features::{Descriptor, Features, hamming};
+
+/// How frames are paired and descriptors matched.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MatchParams {
+    /// Each frame is paired with up to this many neighbours.
+    pub neighbours: usize,
+    /// Optical axes of a pair at most this far apart, degrees.
+    pub max_axis_angle_deg: f64,
+    /// Lowe's ratio: best distance < ratio × second best.
+    pub ratio: f64,
+    /// Best Hamming distance at most this (of 256 bits).
+    pub max_hamming: u32,
+}
+
+impl Default for MatchParams {
+    fn default() -> Self {
+        MatchParams { neighbours: 8, max_axis_angle_deg: 60.0, ratio: 0.8, max_hamming: 80 }
+    }
+}
+
+/// Frame pairs `(i, j)` with `i < j`, each once, from the cameras' centres
+/// and optical axes (unit vectors) in the world.
+pub fn candidate_pairs(centres: &[Vector3<f64>], axes: &[Vector3<f64>], params: &MatchParams) -> Vec<(usize, usize)> {
+    let cos_max = params.max_axis_angle_deg.to_radians().cos();
+    let mut pairs = std::collections::BTreeSet::new();
+    for i in 0..centres.len() {
+        let mut others: Vec<(f64, usize)> = (0..centres.len())
+            .filter(|&j| j != i && axes[i].dot(&axes[j]) >= cos_max)
+            .map(|j| ((centres[i] - centres[j]).norm(), j))
+            // Two exposures from the same place see no parallax.
+            .filter(|(d, _)| *d > 1e-3)
+            .collect();
+        others.sort_by(|a, b| a.0.total_cmp(&b.0));
+        for &(_, j) in others.iter().take(params.neighbours) {
+            pairs.insert((i.min(j), i.max(j)));
+        }
+    }
+    pairs.into_iter().collect()
+}
+
+/// Mutual nearest-neighbour matches `(index in a, index in b)` passing the
+/// ratio test and the distance limit.
+pub fn match_descriptors(a: &Features, b: &Features, params: &MatchParams) -> Vec<(usize, usize)> {
+    let forward = nearest(&a.descriptors, &b.descriptors, params);
+    let backward = nearest(&b.descriptors, &a.descriptors, params);
+    forward.iter().enumerate().filter_map(|(i, m)| m.filter(|&j| backward[j] == Some(i)).map(|j| (i, j))).collect()
+}
+
+fn nearest(from: &[Descriptor], to: &[Descriptor], params: &MatchParams) -> Vec<Option<usize>> {
+    from.par_iter().map(|d| best_match(d, to, |_| true, params)).collect()
+}
+
+/// The nearest of the `candidate` descriptors in `others`, when it is near
+/// enough and clearly nearer than the second (a lone candidate passes the
+/// ratio test: nothing rivals it).
+fn best_match(
+    d: &Descriptor,
+    others: &[Descriptor],
+    candidate: impl Fn(usize) -> bool,
+    params: &MatchParams,
+) -> Option<usize> {
+    let (mut best, mut second, mut best_j) = (u32::MAX, u32::MAX, usize::MAX);
+    for (j, other) in others.iter().enumerate() {
+        if !candidate(j) {
+            continue;
+        }
+        let h = hamming(d, other);
+        if h < best {
+            (second, best, best_j) = (best, h, j);
+        } else if h < second {
+            second = h;
+        }
+    }
+    let distinct = second == u32::MAX || f64::from(best) < params.ratio * f64::from(second);
+    (best <= params.max_hamming && distinct).then_some(best_j)
+}
+
+/// The essential matrix of frame `b` relative to frame `a` (x_bᵀ E x_a = 0
+/// for normalised image points) from their camera-from-world poses.
+pub fn essential(camera_a_from_world: &Isometry3<f64>, camera_b_from_world: &Isometry3<f64>) -> Matrix3<f64> {
+    let b_from_a = camera_b_from_world * camera_a_from_world.inverse();
+    b_from_a.translation.vector.cross_matrix() * b_from_a.rotation.to_rotation_matrix().into_inner()
+}
+
+/// Mutual nearest neighbours among the keypoints within `max_px` (Sampson
+/// distance under `e`, pixels at `focal_px`) of each other's epipolar
+/// line, passing the ratio test among those candidates only.
+#[allow(clippy::too_many_arguments)]
+pub fn match_guided(
+    a: &Features,
+    b: &Features,
+    rays_a: &[Vector2<f64>],
+    rays_b: &[Vector2<f64>],
+    e: &Matrix3<f64>,
+    max_px: f64,
+    focal_px: f64,
+    params: &MatchParams,
+) -> Vec<(usize, usize)> {
+    let limit = max_px / focal_px;
+    let near = |i: usize, j: usize| sampson(e, &rays_a[i], &rays_b[j]) < limit;
+    let forward: Vec<Option<usize>> = a
+        .descriptors
+        .par_iter()
+        .enumerate()
+        .map(|(i, d)| best_match(d, &b.descriptors, |j| near(i, j), params))
+        .collect();
+    let backward: Vec<Option<usize>> = b
+        .descriptors
+        .par_iter()
+        .enumerate()
+        .map(|(j, d)| best_match(d, &a.descriptors, |i| near(i, j), params))
+        .collect();
+    forward.iter().enumerate().filter_map(|(i, m)| m.filter(|&j| backward[j] == Some(i)).map(|j| (i, j))).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Point2;
+
+    #[test]
+    fn frames_pair_with_near_neighbours_that_look_the_same_way() {
+        // Five cameras on a line looking +y, and one beside them looking -y.
+        let mut centres: Vec<Vector3<f64>> = (0..5).map(|i| Vector3::new(f64::from(i), 0.0, 0.0)).collect();
+        let mut axes = vec![Vector3::y(); 5];
+        centres.push(Vector3::new(0.5, 0.0, 0.0));
+        axes.push(-Vector3::y());
+        let params = MatchParams { neighbours: 2, ..MatchParams::default() };
+        let pairs = candidate_pairs(&centres, &axes, &params);
+        assert!(pairs.iter().all(|&(i, j)| i != 5 && j != 5), "{pairs:?}");
+        assert!(pairs.contains(&(0, 1)) && pairs.contains(&(0, 2)) && pairs.contains(&(3, 4)));
+        assert!(!pairs.contains(&(0, 4)), "{pairs:?}");
+    }
+
+    #[test]
+    fn only_mutual_distinct_nearest_descriptors_match() {
+        let features =
+            |ds: Vec<Descriptor>| Features { positions_px: vec![Point2::origin(); ds.len()], descriptors: ds };
+        let a = features(vec![[0, 0, 0, 0], [u64::MAX, 0, 0, 0], [0, 0, u64::MAX, 0]]);
+        // b0 is a0 with 3 bits flipped; b1 and b2 are equally near a1 (ambiguous).
+        let b = features(vec![[0b111, 0, 0, 0], [u64::MAX, 1, 0, 0], [u64::MAX, 2, 0, 0]]);
+        let matches = match_descriptors(&a, &b, &MatchParams::default());
+        assert_eq!(matches, vec![(0, 0)]);
+    }
+}
