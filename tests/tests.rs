@@ -27,6 +27,10 @@
 //!   discovery, statistics, blackout and recovery, corruption, signing.
 //! * [`reconstruct`] — multi-view stereo on the simulator's exact-pose
 //!   captures against the truth mesh; the command end to end.
+//! * [`refine`] — bundle adjustment on the simulator's renders with GNSS
+//!   noise and bias and attitude noise in transforms.json: reprojection,
+//!   centres and attitude against the truth; the dataset written with its
+//!   prior; a blank frame rejected; cameras with no baseline refused.
 //! * [`replay`] — `.tlog` reading and the census on the real PX4 and
 //!   ArduSub recordings in `../shared/data/`; `twinspect replay` end to end.
 //! * [`report_html`] — `report.html` in headless Chromium: the WebGL
@@ -51,6 +55,7 @@ mod mqtt_tls;
 mod plan;
 mod projection;
 mod reconstruct;
+mod refine;
 mod relay;
 mod replay;
 mod report_html;

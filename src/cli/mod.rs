@@ -13,6 +13,7 @@ mod params;
 mod plan;
 mod reconstruct;
 mod record;
+mod refine;
 mod replay;
 mod status;
 mod store;
@@ -45,6 +46,8 @@ enum Command {
     Compare(compare::CompareArgs),
     /// Reconstruct a dense point cloud from a capture's images and poses (multi-view stereo).
     Reconstruct(reconstruct::ReconstructArgs),
+    /// Refine a capture's poses from its images (bundle adjustment with the telemetry as priors).
+    Refine(refine::RefineArgs),
     /// Read a MAVLink recording (.tlog) and print its census: messages, rates, vehicle, mission as flown.
     Replay(replay::ReplayArgs),
     /// Upload a mission (.plan, plan.json or .waypoints) with its fence and rally points, and verify it by reading it back.
@@ -95,6 +98,7 @@ impl Cli {
                 code => std::process::exit(code),
             },
             Command::Reconstruct(args) => reconstruct::run(&args),
+            Command::Refine(args) => refine::run(&args),
             Command::Replay(args) => replay::run(&args),
             Command::Upload(args) => upload::run_upload(&args),
             Command::Download(args) => upload::run_download(&args),

@@ -1,5 +1,5 @@
 //! `twinspect reconstruct CAPTURE_DIR --out CLOUD.ply [--backend mvs]
-//! [--preset fast|standard|high] [--spec SPEC.toml | --bounds …]`.
+//! [--preset fast|standard|high] [--spec SPEC.toml | --bounds …] [--refine]`.
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -41,6 +41,9 @@ pub struct ReconstructArgs {
     /// The volume's corners: min_x,min_y,min_z,max_x,max_y,max_z metres in the capture's frame.
     #[arg(long, value_parser = parse_bounds, allow_hyphen_values = true)]
     bounds: Option<bounds::Bounds>,
+    /// First refine the poses from the images (`twinspect refine` in place, default priors).
+    #[arg(long)]
+    refine: bool,
 }
 
 fn parse_bounds(text: &str) -> Result<bounds::Bounds, String> {
@@ -68,7 +71,7 @@ pub(super) struct Bar {
 
 impl Bar {
     /// A bar that Ctrl-C stops cleanly.
-    fn with_ctrl_c() -> Bar {
+    pub(super) fn with_ctrl_c() -> Bar {
         let bar = Bar::new();
         let flag = bar.cancelled.clone();
         // A thread of its own waits for Ctrl-C, so the work never polls for it.
@@ -121,6 +124,19 @@ pub fn run(args: &ReconstructArgs) -> anyhow::Result<()> {
     let options = ReconstructOptions::new(args.preset, bounds);
     let Backend::Mvs = args.backend;
     let progress = Bar::with_ctrl_c();
+    if args.refine {
+        let refinement = crate::refine::refine(&args.capture_dir, &crate::refine::RefineOptions::default(), &progress);
+        let written = refinement.map_err(anyhow::Error::from).and_then(|r| {
+            crate::refine::output::write(&r, None)?;
+            Ok(r)
+        });
+        let refinement = written.inspect_err(|_| progress.bar.finish_and_clear())?;
+        tracing::info!(
+            "refined: reprojection median {:.2} px → {:.2} px",
+            refinement.before.median_px,
+            refinement.after.median_px
+        );
+    }
     let result = reconstruct::reconstruct_mvs(&args.capture_dir, &options, &progress);
     progress.bar.finish_and_clear();
     let result = result?;

@@ -1,0 +1,76 @@
+//! `twinspect refine CAPTURE_DIR [--out DIR] [--prior-horizontal-m M
+//! --prior-vertical-m M --prior-attitude-deg D] [--max-keypoints N]
+//! [--neighbours N]`: bundle adjustment of the capture's poses with the
+//! telemetry as priors.
+
+use std::path::PathBuf;
+
+use super::reconstruct::Bar;
+use crate::refine::{self, RefineOptions, output};
+
+/// `twinspect refine`.
+#[derive(Debug, clap::Args)]
+pub struct RefineArgs {
+    /// Folder with transforms.json and its images (ours or any nerfstudio-style capture).
+    capture_dir: PathBuf,
+    /// Write the refined dataset here (a new or empty folder; the images are copied) instead of in place.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Horizontal position uncertainty of the telemetry, metres (one σ: RTK ≈ 0.02, plain GNSS ≈ 1–2).
+    #[arg(long, default_value_t = 1.0, value_parser = positive)]
+    prior_horizontal_m: f64,
+    /// Vertical position uncertainty, metres (one σ).
+    #[arg(long, default_value_t = 1.5, value_parser = positive)]
+    prior_vertical_m: f64,
+    /// Camera attitude uncertainty (vehicle attitude and gimbal), degrees (one σ).
+    #[arg(long, default_value_t = 2.0, value_parser = positive)]
+    prior_attitude_deg: f64,
+    /// Keypoints per frame.
+    #[arg(long, default_value_t = 2000)]
+    max_keypoints: usize,
+    /// Each frame is matched with up to this many neighbours (by prior position and viewing direction).
+    #[arg(long, default_value_t = 8)]
+    neighbours: usize,
+}
+
+fn positive(text: &str) -> Result<f64, String> {
+    match text.parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
+        _ => Err(format!("expected a positive number, got {text:?}")),
+    }
+}
+
+/// Runs `twinspect refine`.
+pub fn run(args: &RefineArgs) -> anyhow::Result<()> {
+    let mut options = RefineOptions::default();
+    options.prior.horizontal_m = args.prior_horizontal_m;
+    options.prior.vertical_m = args.prior_vertical_m;
+    options.prior.attitude_deg = args.prior_attitude_deg;
+    options.features.max_keypoints = args.max_keypoints;
+    options.matching.neighbours = args.neighbours;
+    let progress = Bar::with_ctrl_c();
+    let result = refine::refine(&args.capture_dir, &options, &progress);
+    progress.bar.finish_and_clear();
+    let refinement = result?;
+    for frame in &refinement.frames {
+        if let Some(reason) = &frame.rejected {
+            tracing::warn!("rejected {}: {reason}", frame.file_path);
+        }
+    }
+    let written = output::write(&refinement, args.out.as_deref())?;
+    println!(
+        "{}: {} frames refined, {} rejected; {} points from {} of {} frame pairs; reprojection median {:.2} px → {:.2} px \
+         (95th percentile {:.2} → {:.2})",
+        written.dir.display(),
+        written.frames_kept,
+        written.frames_rejected,
+        refinement.points.len(),
+        refinement.pairs.len(),
+        refinement.candidate_pairs,
+        refinement.before.median_px,
+        refinement.after.median_px,
+        refinement.before.p95_px,
+        refinement.after.p95_px,
+    );
+    Ok(())
+}

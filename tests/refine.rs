@@ -1,0 +1,190 @@
+//! `refine` on the simulator's renders with degraded navigation: the
+//! images are taken at the true poses, transforms.json carries the poses
+//! with GNSS noise and bias and attitude noise, and the bundle adjustment
+//! must bring the cameras back onto the images. Bad input (cameras with
+//! no baseline, a frame that matches nothing) fails or is rejected with a
+//! reason; the command writes the refined dataset and keeps the prior.
+
+use std::path::Path;
+
+use nalgebra::{Isometry3, Vector3};
+use serde_json::Value;
+use twinspect::reconstruct::input::read_capture;
+use twinspect::refine::output::opengl_camera_to_world;
+use twinspect::refine::{self, RefineOptions, bundle::PriorSigma, evaluate::compare_poses};
+use twinspect_sim::world::synthetic::{self, NavigationError};
+use twinspect_sim::world::{CameraIntrinsics, Scene, Variant};
+
+/// Renders `views` true-pose frames of the tower into `dir` with degraded
+/// poses in transforms.json (a shared GNSS bias of 0.4 m, `noise_m` per
+/// axis, `noise_deg` of attitude); returns the true camera-from-world poses.
+fn degraded_capture(
+    views: usize,
+    width: u32,
+    height: u32,
+    dir: &Path,
+    noise_m: f64,
+    noise_deg: f64,
+) -> Vec<Isometry3<f64>> {
+    let scene = Scene::builtin("tower", Variant::Reference).unwrap();
+    let intrinsics = CameraIntrinsics::sim_at(width, height);
+    let world_from_camera = synthetic::orbit_poses(&scene, &intrinsics, views);
+    let error =
+        NavigationError { bias_m: Vector3::new(0.3, -0.2, 0.15), noise_m, attitude_noise_deg: noise_deg, seed: 42 };
+    let reported = synthetic::degrade(&world_from_camera, &error);
+    synthetic::write_capture_reported(&scene, &intrinsics, &world_from_camera, &reported, dir).unwrap();
+    world_from_camera.iter().map(Isometry3::inverse).collect()
+}
+
+fn rewrite_poses(dir: &Path, world_from_camera: &[Isometry3<f64>]) {
+    let path = dir.join("transforms.json");
+    let mut transforms: Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    for (frame, pose) in transforms["frames"].as_array_mut().unwrap().iter_mut().zip(world_from_camera) {
+        frame["transform_matrix"] = serde_json::json!(opengl_camera_to_world(&pose.inverse()));
+    }
+    std::fs::write(&path, transforms.to_string()).unwrap();
+}
+
+#[test]
+fn degraded_navigation_is_refined_onto_the_images_and_the_dataset_keeps_its_prior() {
+    let dir = tempfile::tempdir().unwrap();
+    let truth = degraded_capture(72, 480, 360, dir.path(), 0.5, 1.0);
+    let original = std::fs::read_to_string(dir.path().join("transforms.json")).unwrap();
+    let options = RefineOptions {
+        prior: PriorSigma { horizontal_m: 0.5, vertical_m: 0.5, attitude_deg: 1.0 },
+        ..RefineOptions::default()
+    };
+    let refinement = refine::refine(dir.path(), &options, &twinspect::reconstruct::Silent).unwrap();
+    assert!(refinement.after.median_px < 0.5, "median reprojection {:.3} px", refinement.after.median_px);
+    assert!(
+        refinement.before.median_px > 3.0 * refinement.after.median_px,
+        "{:?} → {:?}",
+        refinement.before,
+        refinement.after
+    );
+    let rejected: Vec<&str> = refinement.frames.iter().filter_map(|f| f.rejected.as_deref()).collect();
+    assert!(rejected.is_empty(), "{rejected:?}");
+
+    // The shared bias is not observable from images (the priors hold the
+    // frame), so poses are judged after the similarity that best maps the
+    // refined centres onto the true ones, and against the priors judged the same way.
+    let refined: Vec<Isometry3<f64>> = refinement.frames.iter().map(|f| f.refined.unwrap()).collect();
+    let priors: Vec<Isometry3<f64>> = refinement.frames.iter().map(|f| f.prior).collect();
+    let after = compare_poses(&refined, &truth).unwrap();
+    let before = compare_poses(&priors, &truth).unwrap();
+    assert!(
+        after.aligned.centre_p95_m < before.aligned.centre_p95_m / 10.0,
+        "centres {:?} → {:?}",
+        before.aligned,
+        after.aligned
+    );
+    assert!(after.aligned.attitude_p95_deg < 0.2, "attitude {:?} → {:?}", before.aligned, after.aligned);
+
+    // Written in place: the prior kept byte for byte, the refined poses
+    // readable by reconstruction, the report and the sparse cloud beside.
+    let written = refine::output::write(&refinement, None).unwrap();
+    assert_eq!(written.frames_kept, truth.len());
+    assert_eq!(std::fs::read_to_string(dir.path().join("transforms.prior.json")).unwrap(), original);
+    let reread = read_capture(dir.path(), 480).unwrap();
+    for (view, pose) in reread.views.iter().zip(&refined) {
+        assert!((view.camera_from_world.translation.vector - pose.translation.vector).norm() < 1e-9);
+    }
+    let report: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("refine.json")).unwrap()).unwrap();
+    assert_eq!(report["frames"].as_array().unwrap().len(), truth.len());
+    assert!(report["reprojection_after"]["median_px"].as_f64().unwrap() < 0.5);
+    let sparse = twinspect::cloud::ply::read(&dir.path().join("sparse.ply")).unwrap();
+    assert_eq!(sparse.len(), refinement.points.len());
+
+    // A second run starts from the prior again, not from its own output.
+    let again = refine::refine(dir.path(), &options, &twinspect::reconstruct::Silent).unwrap();
+    assert_eq!(again.prior_name, "transforms.prior.json");
+    assert!((again.before.median_px - refinement.before.median_px).abs() < 1e-6);
+}
+
+#[test]
+fn a_frame_that_matches_nothing_is_rejected_with_its_reason_and_left_out_of_the_refined_dataset() {
+    let dir = tempfile::tempdir().unwrap();
+    degraded_capture(48, 320, 240, dir.path(), 0.1, 0.3);
+    // Frame 5 becomes a flat grey image: no keypoint, nothing to match.
+    image::RgbImage::from_pixel(320, 240, image::Rgb([128, 128, 128]))
+        .save(dir.path().join("images/0005.png"))
+        .unwrap();
+    let refinement = refine::refine(dir.path(), &RefineOptions::default(), &twinspect::reconstruct::Silent).unwrap();
+    let blank = refinement.frames.iter().find(|f| f.frame_index == 5).unwrap();
+    assert!(blank.refined.is_none());
+    assert!(blank.rejected.as_deref().unwrap().contains("matched no other frame"), "{:?}", blank.rejected);
+    let out = dir.path().join("refined");
+    let written = refine::output::write(&refinement, Some(&out)).unwrap();
+    // Frames beside the blank one may be too poorly seen to keep; the rest are refined.
+    assert_eq!(written.frames_kept + written.frames_rejected, 48);
+    assert!(
+        written.frames_kept >= 44,
+        "{:?}",
+        refinement.frames.iter().filter_map(|f| f.rejected.as_deref()).collect::<Vec<_>>()
+    );
+    let transforms: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("transforms.json")).unwrap()).unwrap();
+    let files: Vec<&str> =
+        transforms["frames"].as_array().unwrap().iter().map(|f| f["file_path"].as_str().unwrap()).collect();
+    assert!(!files.contains(&"images/0005.png") && files.len() == written.frames_kept);
+    // The copy is a dataset of its own: its images were copied beside it.
+    assert_eq!(read_capture(&out, 320).unwrap().views.len(), written.frames_kept);
+    // A folder that is not empty is refused rather than mixed into.
+    let refused = refine::output::write(&refinement, Some(&out)).unwrap_err().to_string();
+    assert!(refused.contains("not empty"), "{refused}");
+}
+
+#[test]
+fn cameras_with_no_baseline_fail_naming_the_capture_and_why() {
+    let dir = tempfile::tempdir().unwrap();
+    let truth = degraded_capture(12, 320, 240, dir.path(), 0.0, 0.0);
+    // Every prior at the first camera's centre, looking where it looked.
+    let world_from_camera: Vec<Isometry3<f64>> = truth.iter().map(|_| truth[0].inverse()).collect();
+    rewrite_poses(dir.path(), &world_from_camera);
+    let error =
+        refine::refine(dir.path(), &RefineOptions::default(), &twinspect::reconstruct::Silent).unwrap_err().to_string();
+    assert!(error.contains("transforms.json") && error.contains("too few matches"), "{error}");
+    assert!(error.contains("no baseline"), "{error}");
+    // Nothing was written.
+    assert!(!dir.path().join("transforms.prior.json").exists() && !dir.path().join("refine.json").exists());
+}
+
+#[test]
+fn the_refine_command_writes_a_refined_copy_and_leaves_the_capture_untouched() {
+    let dir = tempfile::tempdir().unwrap();
+    let capture = dir.path().join("capture");
+    degraded_capture(48, 320, 240, &capture, 0.2, 0.5);
+    let original = std::fs::read_to_string(capture.join("transforms.json")).unwrap();
+    let out = dir.path().join("refined");
+    let output = std::process::Command::new(env!("CARGO_BIN_EXE_twinspect"))
+        .args(["--quiet", "refine"])
+        .arg(&capture)
+        .arg("--out")
+        .arg(&out)
+        .args(["--prior-horizontal-m", "0.2", "--prior-vertical-m", "0.2", "--prior-attitude-deg", "0.5"])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(output.status.success(), "{stdout}{}", String::from_utf8_lossy(&output.stderr));
+    assert!(stdout.contains("frames refined") && stdout.contains("reprojection median"), "{stdout}");
+    assert_eq!(std::fs::read_to_string(out.join("transforms.prior.json")).unwrap(), original);
+    assert!(
+        out.join("images/0000.png").is_file() && out.join("refine.json").is_file() && out.join("sparse.ply").is_file()
+    );
+    assert_eq!(std::fs::read_to_string(capture.join("transforms.json")).unwrap(), original);
+    assert!(!capture.join("transforms.prior.json").exists());
+
+    // A folder with no transforms.json: a clear error naming it, nothing written.
+    let empty = dir.path().join("empty");
+    std::fs::create_dir(&empty).unwrap();
+    let output = std::process::Command::new(env!("CARGO_BIN_EXE_twinspect"))
+        .args(["--quiet", "refine"])
+        .arg(&empty)
+        .output()
+        .unwrap();
+    assert!(!output.status.success());
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(stderr.contains("transforms.json"), "{stderr}");
+    assert_eq!(std::fs::read_dir(&empty).unwrap().count(), 0);
+}
