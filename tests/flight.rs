@@ -215,7 +215,12 @@ async fn fly_until_complete(
         let sim = spawn_sim(plan, sim_config(sortie)).await;
         let vehicle = connect(&sim).await;
         let config = FlyConfig { resume: sortie > 0, ..fly_config(plan.clone(), out) };
-        let summary = fly(vehicle, config, None).await.unwrap();
+        // A sortie takes one to three minutes here; one that has not ended
+        // in ten is a hung agent, and says so instead of hanging the suite.
+        let summary = tokio::time::timeout(std::time::Duration::from_secs(600), fly(vehicle, config, None))
+            .await
+            .unwrap_or_else(|_| panic!("sortie {sortie} did not end within 600 s: the agent hung"))
+            .unwrap();
         sim.shutdown().await;
         let complete = summary.stored == plan.captures.len();
         summaries.push(summary);
