@@ -75,5 +75,6 @@ pub mod reconstruct;
 pub mod refine;
 pub mod registration;
 pub mod report;
+pub mod rng;
 pub mod store;
 pub mod vehicle;

@@ -9,8 +9,8 @@ use std::path::Path;
 
 use nalgebra::{Isometry3, Vector3};
 use serde_json::Value;
+use twinspect::reconstruct::input::opengl_camera_to_world;
 use twinspect::reconstruct::input::read_capture;
-use twinspect::refine::output::opengl_camera_to_world;
 use twinspect::refine::{self, RefineOptions, bundle::PriorSigma, evaluate::compare_poses};
 use twinspect_sim::world::synthetic::{self, NavigationError};
 use twinspect_sim::world::{CameraIntrinsics, Scene, Variant};

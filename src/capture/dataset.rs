@@ -29,7 +29,7 @@ use std::fs::{self, File, OpenOptions};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-use nalgebra::{Matrix3, Quaternion, UnitQuaternion};
+use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
 use super::exif::{ExifError, GeoTags, geotag_jpeg};
@@ -674,16 +674,10 @@ pub fn image_relative_path(capture_index: usize) -> String {
 /// metres, row-major) of a frame.
 pub fn nerfstudio_transform_matrix(frame: &FrameRecord) -> [[f64; 4]; 4] {
     let [w, x, y, z] = frame.enu_from_camera_wxyz;
-    let enu_from_opencv = UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z)).to_rotation_matrix();
-    let opencv_from_opengl = Matrix3::from_diagonal(&nalgebra::Vector3::new(1.0, -1.0, -1.0));
-    let rotation = enu_from_opencv.matrix() * opencv_from_opengl;
-    let centre = frame.position_enu_m;
-    let mut matrix = [[0.0; 4]; 4];
-    for (row, out) in matrix.iter_mut().enumerate().take(3) {
-        *out = [rotation[(row, 0)], rotation[(row, 1)], rotation[(row, 2)], centre[row]];
-    }
-    matrix[3] = [0.0, 0.0, 0.0, 1.0];
-    matrix
+    let enu_from_opencv = UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z));
+    let enu_from_camera =
+        Isometry3::from_parts(Translation3::from(Vector3::from(frame.position_enu_m)), enu_from_opencv);
+    crate::reconstruct::input::opengl_camera_to_world(&enu_from_camera.inverse())
 }
 
 #[derive(Serialize)]

@@ -412,34 +412,8 @@ pub(crate) mod test_support {
 
     use nalgebra::{Point3, Vector3};
 
-    /// SplitMix64: tiny, seeded, good enough for test data.
-    pub struct Rng(pub u64);
-
-    impl Rng {
-        pub fn next_u64(&mut self) -> u64 {
-            self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-            let mut z = self.0;
-            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-            z ^ (z >> 31)
-        }
-
-        /// Uniform in [0, 1).
-        pub fn uniform(&mut self) -> f64 {
-            (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
-        }
-
-        /// Standard normal (Box–Muller).
-        pub fn gaussian(&mut self) -> f64 {
-            let u1 = self.uniform().max(1e-300);
-            let u2 = self.uniform();
-            (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
-        }
-
-        pub fn gaussian_vector(&mut self, sigma: f64) -> Vector3<f64> {
-            Vector3::new(self.gaussian(), self.gaussian(), self.gaussian()) * sigma
-        }
-    }
+    /// The crate's seeded generator, under the name these tests use.
+    pub use crate::rng::SplitMix64 as Rng;
 
     /// `n` points on the unit-normal plane z = 0 within [-1, 1]², slightly jittered.
     pub fn plane(n: usize, seed: u64) -> Vec<Point3<f64>> {

@@ -227,6 +227,21 @@ pub fn world_from_opencv_camera(matrix: &Matrix4<f64>) -> Result<Isometry3<f64>,
     ))
 }
 
+/// nerfstudio's 4 × 4 camera-to-world (OpenGL axes) of an OpenCV
+/// camera-from-world pose: the inverse of [`world_from_opencv_camera`].
+pub fn opengl_camera_to_world(camera_from_world: &Isometry3<f64>) -> [[f64; 4]; 4] {
+    let world_from_camera = camera_from_world.inverse();
+    let opencv_from_opengl = Matrix3::from_diagonal(&Vector3::new(1.0, -1.0, -1.0));
+    let r = world_from_camera.rotation.to_rotation_matrix().into_inner() * opencv_from_opengl;
+    let t = world_from_camera.translation.vector;
+    [
+        [r[(0, 0)], r[(0, 1)], r[(0, 2)], t.x],
+        [r[(1, 0)], r[(1, 1)], r[(1, 2)], t.y],
+        [r[(2, 0)], r[(2, 1)], r[(2, 2)], t.z],
+        [0.0, 0.0, 0.0, 1.0],
+    ]
+}
+
 /// The rotation nearest a near-orthonormal matrix. nalgebra's
 /// `Rotation3::from_matrix` iterates from the identity and stays there for
 /// a rotation of exactly 180° (a camera facing the other way), so the

@@ -328,7 +328,7 @@ pub fn adjust(problem: &mut Problem, params: &BundleParams) -> BundleSummary {
 mod tests {
     use super::*;
     use crate::reconstruct::input::nearest_rotation;
-    use crate::refine::rng::SplitMix64;
+    use crate::rng::SplitMix64;
 
     /// Cameras on a circle of radius 10 m looking at the origin, points in
     /// a 4 m cube about it.

@@ -9,7 +9,7 @@
 
 use nalgebra::{DMatrix, Matrix3, SMatrix, Vector2, Vector3};
 
-use super::rng::SplitMix64;
+use crate::rng::SplitMix64;
 
 /// RANSAC's settings.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -59,7 +59,7 @@ pub fn compare_poses(estimated: &[Isometry3<f64>], truth: &[Isometry3<f64>]) -> 
 
 fn p95(mut values: Vec<f64>) -> f64 {
     values.sort_by(f64::total_cmp);
-    values.get(((values.len().max(1) - 1) as f64 * 0.95).round() as usize).copied().unwrap_or(f64::NAN)
+    super::percentile(&values, 0.95)
 }
 
 #[cfg(test)]

@@ -14,7 +14,7 @@ use imageproc::corners::{Corner, corners_fast9};
 use imageproc::point::Point;
 use nalgebra::{Matrix2, Point2, Vector2};
 
-use super::rng::SplitMix64;
+use crate::rng::SplitMix64;
 
 /// BRIEF's patch is 31 × 31 px and its tests sample 5 × 5 means around
 /// each test point: keypoints need this margin from every edge.

@@ -57,13 +57,30 @@ pub fn candidate_pairs(centres: &[Vector3<f64>], axes: &[Vector3<f64>], params: 
 /// Mutual nearest-neighbour matches `(index in a, index in b)` passing the
 /// ratio test and the distance limit.
 pub fn match_descriptors(a: &Features, b: &Features, params: &MatchParams) -> Vec<(usize, usize)> {
-    let forward = nearest(&a.descriptors, &b.descriptors, params);
-    let backward = nearest(&b.descriptors, &a.descriptors, params);
-    forward.iter().enumerate().filter_map(|(i, m)| m.filter(|&j| backward[j] == Some(i)).map(|j| (i, j))).collect()
+    mutual(a, b, |_, _| true, params)
 }
 
-fn nearest(from: &[Descriptor], to: &[Descriptor], params: &MatchParams) -> Vec<Option<usize>> {
-    from.par_iter().map(|d| best_match(d, to, |_| true, params)).collect()
+/// Pairs `(i, j)` where j is i's best match in `b` and i is j's best in
+/// `a`, each searched among the keypoints `candidate(i, j)` allows.
+fn mutual(
+    a: &Features,
+    b: &Features,
+    candidate: impl Fn(usize, usize) -> bool + Sync,
+    params: &MatchParams,
+) -> Vec<(usize, usize)> {
+    let forward: Vec<Option<usize>> = a
+        .descriptors
+        .par_iter()
+        .enumerate()
+        .map(|(i, d)| best_match(d, &b.descriptors, |j| candidate(i, j), params))
+        .collect();
+    let backward: Vec<Option<usize>> = b
+        .descriptors
+        .par_iter()
+        .enumerate()
+        .map(|(j, d)| best_match(d, &a.descriptors, |i| candidate(i, j), params))
+        .collect();
+    forward.iter().enumerate().filter_map(|(i, m)| m.filter(|&j| backward[j] == Some(i)).map(|j| (i, j))).collect()
 }
 
 /// The nearest of the `candidate` descriptors in `others`, when it is near
@@ -113,20 +130,7 @@ pub fn match_guided(
     params: &MatchParams,
 ) -> Vec<(usize, usize)> {
     let limit = max_px / focal_px;
-    let near = |i: usize, j: usize| sampson(e, &rays_a[i], &rays_b[j]) < limit;
-    let forward: Vec<Option<usize>> = a
-        .descriptors
-        .par_iter()
-        .enumerate()
-        .map(|(i, d)| best_match(d, &b.descriptors, |j| near(i, j), params))
-        .collect();
-    let backward: Vec<Option<usize>> = b
-        .descriptors
-        .par_iter()
-        .enumerate()
-        .map(|(j, d)| best_match(d, &a.descriptors, |i| near(i, j), params))
-        .collect();
-    forward.iter().enumerate().filter_map(|(i, m)| m.filter(|&j| backward[j] == Some(i)).map(|j| (i, j))).collect()
+    mutual(a, b, |i, j| sampson(e, &rays_a[i], &rays_b[j]) < limit, params)
 }
 
 #[cfg(test)]

@@ -15,7 +15,6 @@ pub mod evaluate;
 pub mod features;
 pub mod matching;
 pub mod output;
-pub mod rng;
 pub mod tracks;
 
 use std::path::{Path, PathBuf};
@@ -92,13 +91,20 @@ impl ErrorStats {
         }
         let mut sorted = errors.to_vec();
         sorted.sort_by(f64::total_cmp);
-        let at = |q: f64| sorted[((sorted.len() - 1) as f64 * q).round() as usize];
         ErrorStats {
-            median_px: at(0.5),
+            median_px: percentile(&sorted, 0.5),
             mean_px: sorted.iter().sum::<f64>() / sorted.len() as f64,
-            p95_px: at(0.95),
+            p95_px: percentile(&sorted, 0.95),
             count: sorted.len(),
         }
+    }
+}
+
+/// The `q` quantile (nearest rank) of sorted values; NaN when there are none.
+pub(crate) fn percentile(sorted: &[f64], q: f64) -> f64 {
+    match sorted.len() {
+        0 => f64::NAN,
+        n => sorted[((n - 1) as f64 * q).round() as usize],
     }
 }
 
@@ -266,8 +272,8 @@ pub fn refine(dir: &Path, options: &RefineOptions, progress: &dyn Progress) -> R
         .zip(&features)
         .map(|(v, f)| f.positions_px.iter().map(|p| v.camera.ray(p.x, p.y).xy()).collect())
         .collect();
-    // Each verified pair with its inliers and how many descriptor matches it had.
-    let verified: Vec<(PairMatches, usize)> = candidates
+    // Each verified pair with its inliers, and how many descriptor matches it had.
+    let (verified, descriptor_matches): (Vec<PairMatches>, Vec<usize>) = candidates
         .par_iter()
         .filter_map(|&(i, j)| {
             let matches = matching::match_descriptors(&features[i], &features[j], &options.matching);
@@ -280,7 +286,7 @@ pub fn refine(dir: &Path, options: &RefineOptions, progress: &dyn Progress) -> R
             (inliers.len() >= options.min_pair_inliers)
                 .then(|| (((i, j), inliers.iter().map(|&k| matches[k]).collect()), matches.len()))
         })
-        .collect();
+        .unzip();
     times.matching_s = started.elapsed().as_secs_f64();
     if progress.cancelled() {
         return Err(RefineError::Cancelled);
@@ -288,14 +294,8 @@ pub fn refine(dir: &Path, options: &RefineOptions, progress: &dyn Progress) -> R
 
     let started = Instant::now();
     progress.stage("bundle adjustment", 1);
-    let pair_matches: Vec<PairMatches> = verified.iter().map(|(pair, _)| pair.clone()).collect();
-    let observed = tracks::build(&pair_matches, |frame, k| {
-        let r = rays[frame][k];
-        (nalgebra::Point2::new(r.x, r.y), features[frame].positions_px[k])
-    });
     let priors: Vec<Isometry3<f64>> = views.iter().map(|v| v.camera_from_world).collect();
-    let triangulated: Vec<(Vec<tracks::Observation>, Point3<f64>)> =
-        observed.into_par_iter().filter_map(|obs| tracks::triangulate(&obs, &priors, 1.0).map(|p| (obs, p))).collect();
+    let triangulated = triangulated_tracks(&verified, &rays, &features, &priors);
     if triangulated.len() < MIN_POINTS {
         return Err(RefineError::TooFewMatches {
             path: capture.transforms_path.clone(),
@@ -330,14 +330,7 @@ pub fn refine(dir: &Path, options: &RefineOptions, progress: &dyn Progress) -> R
             (m.len() >= options.min_pair_inliers).then_some(((i, j), m))
         })
         .collect();
-    let observed = tracks::build(&guided, |frame, k| {
-        let r = rays[frame][k];
-        (nalgebra::Point2::new(r.x, r.y), features[frame].positions_px[k])
-    });
-    let triangulated: Vec<(Vec<tracks::Observation>, Point3<f64>)> = observed
-        .into_par_iter()
-        .filter_map(|obs| tracks::triangulate(&obs, &consistent, 1.0).map(|p| (obs, p)))
-        .collect();
+    let triangulated = triangulated_tracks(&guided, &rays, &features, &consistent);
     let mut adjusted = adjust_rounds(views, &priors, &consistent, triangulated, options);
     adjusted.before_per_frame = first.before_per_frame;
     adjusted.iterations += first.iterations;
@@ -393,6 +386,7 @@ pub fn refine(dir: &Path, options: &RefineOptions, progress: &dyn Progress) -> R
     frames.sort_by_key(|f| f.frame_index);
     let pairs = verified
         .iter()
+        .zip(&descriptor_matches)
         .map(|(((i, j), m), matches)| PairResult {
             frames: (views[*i].frame_index, views[*j].frame_index),
             matches: *matches,
@@ -414,6 +408,24 @@ pub fn refine(dir: &Path, options: &RefineOptions, progress: &dyn Progress) -> R
         prior: options.prior,
         times,
     })
+}
+
+/// The tracks of `pairs`, each triangulated from `camera_from_world`
+/// (those that cannot be are left out).
+fn triangulated_tracks(
+    pairs: &[PairMatches],
+    rays: &[Vec<Vector2<f64>>],
+    features: &[Features],
+    camera_from_world: &[Isometry3<f64>],
+) -> Vec<(Vec<tracks::Observation>, Point3<f64>)> {
+    let observed = tracks::build(pairs, |frame, k| {
+        let r = rays[frame][k];
+        (nalgebra::Point2::new(r.x, r.y), features[frame].positions_px[k])
+    });
+    observed
+        .into_par_iter()
+        .filter_map(|obs| tracks::triangulate(&obs, camera_from_world, 1.0).map(|p| (obs, p)))
+        .collect()
 }
 
 /// Why triangulation failed, when the camera layout says so.

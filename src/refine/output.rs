@@ -10,12 +10,12 @@
 
 use std::path::{Path, PathBuf};
 
-use nalgebra::{Isometry3, Matrix3, Vector3};
 use serde::Serialize;
 use serde_json::Value;
 
 use super::{ErrorStats, PRIOR_NAME, PairResult, RefineError, RefineTimes, Refinement, bundle::PriorSigma};
 use crate::cloud::{PointCloud, ply};
+use crate::reconstruct::input::opengl_camera_to_world;
 
 /// Files the refinement writes; never copied from the source dataset.
 const WRITTEN: [&str; 4] = ["transforms.json", PRIOR_NAME, "refine.json", "sparse.ply"];
@@ -97,21 +97,6 @@ fn refined_frames(transforms: &Value, refinement: &Refinement) -> Result<Vec<Val
         out.push(frame);
     }
     Ok(out)
-}
-
-/// nerfstudio's 4 × 4 camera-to-world (OpenGL axes) of an OpenCV
-/// camera-from-world pose.
-pub fn opengl_camera_to_world(camera_from_world: &Isometry3<f64>) -> [[f64; 4]; 4] {
-    let world_from_camera = camera_from_world.inverse();
-    let opencv_from_opengl = Matrix3::from_diagonal(&Vector3::new(1.0, -1.0, -1.0));
-    let r = world_from_camera.rotation.to_rotation_matrix().into_inner() * opencv_from_opengl;
-    let t = world_from_camera.translation.vector;
-    [
-        [r[(0, 0)], r[(0, 1)], r[(0, 2)], t.x],
-        [r[(1, 0)], r[(1, 1)], r[(1, 2)], t.y],
-        [r[(2, 0)], r[(2, 1)], r[(2, 2)], t.z],
-        [0.0, 0.0, 0.0, 1.0],
-    ]
 }
 
 /// A new or empty `out`, holding copies of the capture's files (not those

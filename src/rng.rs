@@ -1,11 +1,13 @@
-//! A small seeded generator (SplitMix64) for the refinement's sampling:
-//! RANSAC's minimal sets and BRIEF's test pairs must be the same on every
-//! run, so a result can be reproduced; nothing here needs more than a
-//! well-mixed 64-bit sequence.
+//! A small seeded generator (SplitMix64) for everything that samples and
+//! must be reproducible: pose refinement's RANSAC sets and BRIEF test
+//! pairs, the comparison's synthetic clouds, test data. Nothing here needs
+//! more than a well-mixed 64-bit sequence.
+
+use nalgebra::Vector3;
 
 /// SplitMix64 (Steele, Lea and Flood, 2014).
 #[derive(Debug, Clone)]
-pub struct SplitMix64(u64);
+pub struct SplitMix64(pub u64);
 
 impl SplitMix64 {
     /// A generator from its seed.
@@ -30,7 +32,12 @@ impl SplitMix64 {
     /// Standard normal (Box–Muller).
     pub fn gaussian(&mut self) -> f64 {
         let (u1, u2) = (self.uniform().max(1e-300), self.uniform());
-        (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
+        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+    }
+
+    /// Three independent normals scaled by `sigma`.
+    pub fn gaussian_vector(&mut self, sigma: f64) -> Vector3<f64> {
+        Vector3::new(self.gaussian(), self.gaussian(), self.gaussian()) * sigma
     }
 
     /// Uniform index below `n` (n > 0).
