@@ -1,11 +1,13 @@
-//! Quality and speed of `reconstruct` (the `mvs` backend) on the issue's
+//! Quality and speed of `reconstruct` (the `mvs` and `field` backends) on the issue's
 //! benchmark: the simulator's three scenes (tower, dog, chair), 100
 //! exact-pose frames at 320 × 240 each, scored against the visible part of
 //! the truth mesh — mean distance as a percentage of the bounding-box
 //! diagonal (accuracy and completeness) and the F-score at 1 % of it.
 //!
-//! `cargo bench --bench reconstruct [-- --views N --width W --height H --scenes tower,dog,chair]
-//! [--neighbours N --planes N --best-of N]` (the last three override the standard preset)
+//! `cargo bench --bench reconstruct [-- --backend mvs|field|both --views N --width W --height H
+//! --scenes tower,dog,chair] [--neighbours N --planes N --best-of N]` (the last three override the
+//! standard preset's plane sweep) [--points N --iterations A,B,C]` (the field's final lattice and
+//! its stages' steps). The field's PSNR is on the held-out tenth of the views.
 //!
 //! Figures are wall-clock on this machine, printed, not asserted; peak
 //! memory is the process's high-water mark after each scene.
@@ -13,7 +15,8 @@
 use std::error::Error;
 
 use twinspect::cloud::Aabb;
-use twinspect::reconstruct::{self, BoundsSource, Preset, ReconstructOptions, evaluate};
+use twinspect::reconstruct::field::{FieldParams, reconstruct_field};
+use twinspect::reconstruct::{self, BoundsSource, Preset, ReconstructOptions, Reconstruction, evaluate};
 use twinspect_sim::world::{CameraIntrinsics, Scene, Variant, synthetic};
 
 fn argument(name: &str) -> Option<String> {
@@ -30,16 +33,28 @@ fn peak_rss_mib() -> f64 {
 }
 
 fn main() -> Result<(), Box<dyn Error>> {
+    // RUST_LOG=twinspect=debug shows the field's stages.
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
+        .with_writer(std::io::stderr)
+        .init();
     let views: usize = argument("--views").map_or(Ok(100), |v| v.parse())?;
     let width: u32 = argument("--width").map_or(Ok(320), |v| v.parse())?;
     let height: u32 = argument("--height").map_or(Ok(240), |v| v.parse())?;
     let scenes = argument("--scenes").unwrap_or_else(|| "tower,dog,chair".into());
-    println!("mvs, {views} exact-pose views at {width}×{height} px, {} threads", rayon::current_num_threads());
+    let backend = argument("--backend").unwrap_or_else(|| "both".into());
+    let backends: Vec<&str> = match backend.as_str() {
+        "both" => vec!["mvs", "field"],
+        "mvs" => vec!["mvs"],
+        "field" => vec!["field"],
+        other => return Err(format!("--backend {other}: expected mvs, field or both").into()),
+    };
+    println!("{views} exact-pose views at {width}×{height} px, {} threads", rayon::current_num_threads());
     println!(
-        "| scene | points | accuracy % diag | completeness % diag | precision | recall | F@1% | depth s | total s | peak MiB |"
+        "| scene | backend | points | accuracy % diag | completeness % diag | precision | recall | F@1% | held-out PSNR dB | train s | depth s | total s | peak MiB |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|---|");
-    for name in scenes.split(',') {
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    for (name, backend) in scenes.split(',').flat_map(|n| backends.iter().map(move |b| (n, *b))) {
         let scene = Scene::builtin(name, Variant::Reference)?;
         let intrinsics = CameraIntrinsics::sim_at(width, height);
         let poses = synthetic::orbit_poses(&scene, &intrinsics, views);
@@ -61,19 +76,55 @@ fn main() -> Result<(), Box<dyn Error>> {
         if let Some(n) = argument("--best-of") {
             options.mvs.best_of = n.parse()?;
         }
-        let result = reconstruct::reconstruct_mvs(dir.path(), &options, &reconstruct::Silent)?;
+        let (result, psnr): (Reconstruction, Option<f64>) = if backend == "field" {
+            let mut params = FieldParams::for_preset(Preset::Standard);
+            if let Some(n) = argument("--points") {
+                params.train.final_points = n.parse()?;
+            }
+            if let Some(a) = argument("--initial-alpha") {
+                params.train.initial_alpha = a.parse()?;
+            }
+            if let Some(a) = argument("--min-alpha") {
+                params.train.min_alpha = a.parse()?;
+            }
+            if let Some(a) = argument("--tv") {
+                params.train.tv_weight = a.parse()?;
+            }
+            if let Some(list) = argument("--iterations") {
+                let steps: Vec<usize> = list.split(',').map(str::parse).collect::<Result<_, _>>()?;
+                for (stage, n) in params.train.stages.iter_mut().zip(steps) {
+                    stage.1 = n;
+                }
+            }
+            let field = reconstruct_field(dir.path(), &options, &params, &reconstruct::Silent)?;
+            if let Some(keep) = argument("--keep") {
+                let keep = std::path::Path::new(&keep).join(name);
+                twinspect::reconstruct::field::output::write(&keep, &field)?;
+                twinspect::cloud::ply::write(&keep.join("cloud.ply"), &field.reconstruction.cloud)?;
+            }
+            let psnr = field.mean_psnr_db();
+            eprintln!(
+                "{name}: {} steps, mse per stage {:?}, occupied {:.3}, held-out {:.1} s",
+                field.train.iterations, field.train.stage_mse, field.train.occupied_fraction, field.heldout_s
+            );
+            (field.reconstruction, psnr)
+        } else {
+            (reconstruct::reconstruct_mvs(dir.path(), &options, &reconstruct::Silent)?, None)
+        };
         let total_s = started.elapsed().as_secs_f64();
         // The truth's bounding box, as the issue measures against.
         let diagonal_m = (max - min).norm();
         let score = evaluate::score(&result.cloud.positions, &truth, 0.01 * diagonal_m)?;
         println!(
-            "| {name} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.1} | {:.1} | {:.0} |",
+            "| {name} | {backend} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {} | {:.1} | {:.1} | {:.1} | {:.0} |",
             result.cloud.len(),
             100.0 * score.accuracy_mean_m / diagonal_m,
             100.0 * score.completeness_mean_m / diagonal_m,
             score.precision,
             score.recall,
             score.f_score,
+            psnr.map_or_else(|| "–".to_string(), |p| format!("{p:.2}")),
+            result.times.train_s,
             result.times.depth_s,
             total_s,
             peak_rss_mib()

@@ -1,12 +1,14 @@
-//! `reconstruct` (the `mvs` backend) on exact-pose captures the simulator
-//! renders: the cloud lies on the truth mesh and covers what the cameras
-//! saw; the `twinspect reconstruct` binary writes a PLY other tools read;
-//! a capture with nothing usable fails naming the file.
+//! `reconstruct` (the `mvs` and `field` backends) on exact-pose captures
+//! the simulator renders: the cloud lies on the truth mesh and covers what
+//! the cameras saw; the radiance field renders held-out views and saves a
+//! checkpoint that reads back; the `twinspect reconstruct` binary writes a
+//! PLY other tools read; a capture with nothing usable fails naming the file.
 
 use std::path::Path;
 
 use nalgebra::Point3;
 use twinspect::cloud::Aabb;
+use twinspect::reconstruct::field::{self, FieldParams, reconstruct_field};
 use twinspect::reconstruct::{self, BoundsSource, Preset, ReconstructOptions, evaluate};
 use twinspect_sim::world::{CameraIntrinsics, Scene, Variant, synthetic};
 
@@ -143,4 +145,86 @@ fn ctrl_c_stops_the_reconstruction_between_views_and_writes_nothing() {
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert!(stderr.contains("stopped before the end"), "{stderr}");
     assert!(!out.exists(), "a cloud was written after Ctrl-C");
+}
+
+/// A field schedule small enough for the test profile: a 64-point lattice, two stages.
+fn small_field_params() -> FieldParams {
+    let mut params = FieldParams::for_preset(Preset::Fast);
+    params.train.final_points = 64;
+    params.train.stages = vec![(0.5, 500), (1.0, 300)];
+    params.train.batch_rays = 2048;
+    params
+}
+
+#[test]
+fn the_radiance_field_renders_held_out_views_and_its_points_lie_on_the_truth() {
+    let scene = Scene::builtin("dog", Variant::Reference).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let truth = capture(&scene, 40, 160, 120, dir.path());
+    let bounds = structure_bounds(&scene);
+    let options = ReconstructOptions::new(Preset::Fast, BoundsSource::Given(bounds));
+    let result = reconstruct_field(dir.path(), &options, &small_field_params(), &reconstruct::Silent).unwrap();
+    let cloud = &result.reconstruction.cloud;
+    let diagonal_m = bounds.diagonal_m();
+    let score = evaluate::score(&cloud.positions, &truth, 0.01 * diagonal_m).unwrap();
+    let psnr = result.mean_psnr_db().unwrap();
+    println!(
+        "dog field, 36 + 4 views 160×120, 64-point lattice: {} points, accuracy {:.3} % of the diagonal, \
+         completeness {:.3} %, F {:.3}, held-out PSNR {psnr:.2} dB, train {:.1} s, mse per stage {:?}",
+        cloud.len(),
+        100.0 * score.accuracy_mean_m / diagonal_m,
+        100.0 * score.completeness_mean_m / diagonal_m,
+        score.f_score,
+        result.reconstruction.times.train_s,
+        result.train.stage_mse
+    );
+    // One view in ten held out (4 of 40), the other 36 trained on.
+    assert_eq!((result.heldout.len(), result.reconstruction.views), (4, 36));
+    assert!(result.heldout.iter().all(|h| h.rgb8.len() == 160 * 120 * 3));
+    assert!(cloud.positions.iter().all(|p| bounds.contains(p)), "points outside the volume");
+    assert!(cloud.normals.is_some() && cloud.colors.is_some());
+    // Bounds under what this small schedule gives; the issue's targets are
+    // measured at 320 × 240 with the standard preset by benches/reconstruct.rs.
+    // (This capture gives 25.0 dB, accuracy 0.41 %, F 0.91.)
+    assert!(psnr >= 23.0, "held-out PSNR {psnr:.2} dB");
+    assert!(score.accuracy_mean_m <= 0.01 * diagonal_m && score.f_score >= 0.8, "{score:?}");
+    let later_stage_is_better = result.train.stage_mse[1] < result.train.stage_mse[0];
+    assert!(later_stage_is_better, "the finer stage fits better: {:?}", result.train.stage_mse);
+
+    // The artefacts: a checkpoint that reads back as the trained field, the renders, the summary.
+    let out = dir.path().join("field");
+    field::output::write(&out, &result).unwrap();
+    assert_eq!(field::checkpoint::read(&out.join("checkpoint.bin")).unwrap(), result.field);
+    let summary: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("field.json")).unwrap()).unwrap();
+    assert!((summary["heldout_psnr_mean_db"].as_f64().unwrap() - psnr).abs() < 1e-9);
+    for entry in summary["heldout"].as_array().unwrap() {
+        let png = image::open(out.join(entry["png"].as_str().unwrap())).unwrap();
+        assert_eq!((png.width(), png.height()), (160, 120));
+    }
+}
+
+#[test]
+fn the_reconstruct_command_trains_a_field_and_writes_its_cloud_checkpoint_and_renders() {
+    let scene = Scene::builtin("dog", Variant::Reference).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    capture(&scene, 20, 120, 90, dir.path());
+    let out = dir.path().join("dog.ply");
+    let b = structure_bounds(&scene);
+    let bounds = format!("{},{},{},{},{},{}", b.min.x, b.min.y, b.min.z, b.max.x, b.max.y, b.max.z);
+    let output = std::process::Command::new(env!("CARGO_BIN_EXE_twinspect"))
+        .args(["--quiet", "reconstruct"])
+        .arg(dir.path())
+        .arg("--out")
+        .arg(&out)
+        .args(["--backend", "field", "--preset", "fast", "--field-iterations", "400", "--bounds", &bounds])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(output.status.success(), "{stdout}{}", String::from_utf8_lossy(&output.stderr));
+    assert!(stdout.contains("held-out PSNR"), "{stdout}");
+    let cloud = twinspect::cloud::ply::read(&out).unwrap();
+    assert!(!cloud.is_empty() && cloud.positions.iter().all(|p| b.contains(p)));
+    let field_dir = dir.path().join("dog.field");
+    assert!(field::checkpoint::read(&field_dir.join("checkpoint.bin")).is_ok());
+    assert!(field_dir.join("field.json").is_file() && field_dir.join("heldout/0005.png").is_file());
 }

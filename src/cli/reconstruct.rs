@@ -1,5 +1,6 @@
-//! `twinspect reconstruct CAPTURE_DIR --out CLOUD.ply [--backend mvs]
-//! [--preset fast|standard|high] [--spec SPEC.toml | --bounds …] [--refine]`.
+//! `twinspect reconstruct CAPTURE_DIR --out CLOUD.ply [--backend mvs|field]
+//! [--preset fast|standard|high] [--spec SPEC.toml | --bounds …] [--refine]
+//! [--field-dir DIR]`.
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -10,6 +11,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use nalgebra::Point3;
 
 use crate::mission::spec::MissionSpec;
+use crate::reconstruct::field::{self, FieldParams, reconstruct_field};
 use crate::reconstruct::{self, BoundsSource, Preset, Progress, ReconstructOptions, bounds};
 
 /// The reconstruction method.
@@ -17,6 +19,8 @@ use crate::reconstruct::{self, BoundsSource, Preset, Progress, ReconstructOption
 pub enum Backend {
     /// Plane-sweep multi-view stereo with depth-map fusion.
     Mvs,
+    /// A radiance field on a voxel grid (the NeRF approach), trained on the images.
+    Field,
 }
 
 /// `twinspect reconstruct`.
@@ -27,7 +31,7 @@ pub struct ReconstructArgs {
     /// The cloud to write (binary PLY with colours and normals).
     #[arg(long)]
     out: PathBuf,
-    /// Reconstruction method (the radiance-field backends are not built yet).
+    /// Reconstruction method.
     #[arg(long, value_enum, default_value_t = Backend::Mvs)]
     backend: Backend,
     /// Speed against detail.
@@ -44,6 +48,14 @@ pub struct ReconstructArgs {
     /// First refine the poses from the images (`twinspect refine` in place, default priors).
     #[arg(long)]
     refine: bool,
+    /// The field backend's training steps in all (the preset's stages scaled to sum to it):
+    /// fewer for a quick preview, more for detail.
+    #[arg(long, value_parser = clap::value_parser!(u32).range(10..))]
+    field_iterations: Option<u32>,
+    /// Where the field backend writes its checkpoint, held-out renders and field.json
+    /// (default: beside the cloud, CLOUD.field/).
+    #[arg(long)]
+    field_dir: Option<PathBuf>,
 }
 
 fn parse_bounds(text: &str) -> Result<bounds::Bounds, String> {
@@ -122,7 +134,6 @@ pub fn run(args: &ReconstructArgs) -> anyhow::Result<()> {
         (None, None) => BoundsSource::Auto,
     };
     let options = ReconstructOptions::new(args.preset, bounds);
-    let Backend::Mvs = args.backend;
     let progress = Bar::with_ctrl_c();
     if args.refine {
         let refinement = crate::refine::refine(&args.capture_dir, &crate::refine::RefineOptions::default(), &progress);
@@ -137,9 +148,32 @@ pub fn run(args: &ReconstructArgs) -> anyhow::Result<()> {
             refinement.after.median_px
         );
     }
-    let result = reconstruct::reconstruct_mvs(&args.capture_dir, &options, &progress);
-    progress.bar.finish_and_clear();
-    let result = result?;
+    let (result, field_summary) = match args.backend {
+        Backend::Mvs => {
+            let result = reconstruct::reconstruct_mvs(&args.capture_dir, &options, &progress);
+            progress.bar.finish_and_clear();
+            (result?, None)
+        }
+        Backend::Field => {
+            let mut params = FieldParams::for_preset(args.preset);
+            if let Some(total) = args.field_iterations {
+                params.train.scale_steps_to(total as usize);
+            }
+            let result = reconstruct_field(&args.capture_dir, &options, &params, &progress);
+            progress.bar.finish_and_clear();
+            let result = result?;
+            let dir = args.field_dir.clone().unwrap_or_else(|| args.out.with_extension("field"));
+            field::output::write(&dir, &result).with_context(|| format!("writing {}", dir.display()))?;
+            let psnr = result.mean_psnr_db().map_or_else(|| "no held-out view".to_string(), |p| format!("{p:.2} dB"));
+            let summary = format!(
+                "field: {} steps in {:.1} s, held-out PSNR {psnr}; checkpoint, renders and field.json in {}",
+                result.train.iterations,
+                result.reconstruction.times.train_s,
+                dir.display()
+            );
+            (result.reconstruction, Some(summary))
+        }
+    };
     for (frame, reason) in &result.skipped {
         tracing::warn!("skipped {frame}: {reason}");
     }
@@ -153,5 +187,8 @@ pub fn run(args: &ReconstructArgs) -> anyhow::Result<()> {
         result.times.depth_s,
         result.times.fuse_s
     );
+    if let Some(summary) = field_summary {
+        println!("{summary}");
+    }
     Ok(())
 }

@@ -3,11 +3,13 @@
 //!
 //! The `mvs` backend is the geometric path: plane-sweep multi-view stereo
 //! per view ([`mvs`]), fused by geometric consistency ([`fusion`]), cropped
-//! to the scene volume ([`bounds`]), outliers removed. The radiance-field,
-//! hybrid and nerfstudio backends of issue 7 are not built yet.
+//! to the scene volume ([`bounds`]), outliers removed. The `field` backend
+//! is the radiance field, NeRF's approach on an explicit grid ([`field`]).
+//! The hybrid and nerfstudio backends of issue 7 are not built yet.
 
 pub mod bounds;
 pub mod evaluate;
+pub mod field;
 pub mod fusion;
 pub mod input;
 pub mod mvs;
@@ -89,6 +91,8 @@ impl ReconstructOptions {
 pub struct StageTimes {
     /// Reading and undistorting the images.
     pub read_s: f64,
+    /// Training the radiance field (0 for multi-view stereo).
+    pub train_s: f64,
     /// Depth maps.
     pub depth_s: f64,
     /// Fusion, thinning and outlier removal.
@@ -120,7 +124,7 @@ pub enum ReconstructError {
     #[error("{0}: the cameras share no view point (a nadir survey?): give the volume with --spec or --bounds")]
     NoBounds(String),
     /// Too few views to match.
-    #[error("{path}: {views} usable view(s); multi-view stereo needs at least 3")]
+    #[error("{path}: {views} usable (training) view(s); reconstruction needs at least 3")]
     TooFewViews {
         /// transforms.json.
         path: String,
@@ -128,7 +132,7 @@ pub enum ReconstructError {
         views: usize,
     },
     /// The reconstruction found nothing.
-    #[error("{0}: no surface was found (no view pair matched inside the volume)")]
+    #[error("{0}: no surface was found inside the volume (is it where the cameras look? see --bounds or --spec)")]
     Empty(String),
     /// A cloud operation failed.
     #[error(transparent)]
@@ -159,6 +163,16 @@ impl Progress for Silent {
     }
 }
 
+/// The volume to reconstruct: the one given, else the capture's own scene
+/// box, else the cameras' common view.
+fn resolve_bounds(source: BoundsSource, capture: &input::Capture) -> Result<Bounds, ReconstructError> {
+    match (source, capture.scene_box) {
+        (BoundsSource::Given(b), _) | (BoundsSource::Auto, Some(b)) => Ok(b),
+        (BoundsSource::Auto, None) => bounds::from_cameras(&capture.views, 0.5)
+            .ok_or_else(|| ReconstructError::NoBounds(capture.transforms_path.display().to_string())),
+    }
+}
+
 /// Reconstructs the capture in `dir` with the `mvs` backend.
 pub fn reconstruct_mvs(
     dir: &Path,
@@ -174,15 +188,7 @@ pub fn reconstruct_mvs(
     if capture.views.len() < 3 {
         return Err(ReconstructError::TooFewViews { path, views: capture.views.len() });
     }
-    let bounds = match options.bounds {
-        BoundsSource::Given(b) => b,
-        BoundsSource::Auto => match capture.scene_box {
-            Some(b) => b,
-            None => {
-                bounds::from_cameras(&capture.views, 0.5).ok_or_else(|| ReconstructError::NoBounds(path.clone()))?
-            }
-        },
-    };
+    let bounds = resolve_bounds(options.bounds, &capture)?;
     let started = Instant::now();
     progress.stage("depth maps", capture.views.len());
     let maps = mvs::depth_maps(&capture.views, &bounds, &options.mvs, progress);
@@ -205,6 +211,6 @@ pub fn reconstruct_mvs(
         bounds,
         views: capture.views.len(),
         skipped: capture.skipped,
-        times: StageTimes { read_s, depth_s, fuse_s },
+        times: StageTimes { read_s, train_s: 0.0, depth_s, fuse_s },
     })
 }

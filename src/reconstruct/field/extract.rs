@@ -1,0 +1,170 @@
+//! From the trained field to images and points. Points are exported as
+//! nerfstudio's `ns-export pointcloud` does: every training pixel's ray,
+//! the median depth where the accumulated opacity passes ½, kept where
+//! the ray's opacity exceeds ½ and the point lies in the structure's
+//! volume; then the multi-view consistency check of depth-map fusion (a
+//! point survives only where neighbour views rendered the same surface),
+//! the statistical outlier filter, and normals from the density gradient.
+
+use nalgebra::Matrix3;
+use rayon::prelude::*;
+
+use super::render::Field;
+use super::train::pixel_direction;
+use crate::cloud::{Aabb, CloudError, PointCloud, filter};
+use crate::reconstruct::Progress;
+use crate::reconstruct::fusion::{self, FusionParams};
+use crate::reconstruct::input::View;
+use crate::reconstruct::mvs::{self, DepthMap, MvsParams};
+
+/// One view rendered from the field.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ViewRender {
+    /// Width, pixels.
+    pub width: usize,
+    /// Height, pixels.
+    pub height: usize,
+    /// Colour per pixel, 0–1.
+    pub rgb: Vec<[f32; 3]>,
+    /// Median depth along the optical axis, metres (0 where the opacity stays under ½).
+    pub depth_m: Vec<f32>,
+    /// Opacity per pixel.
+    pub opacity: Vec<f32>,
+}
+
+/// Renders every pixel of `view` with the exposure `exposure` (gain RGB, offset RGB).
+pub fn render_view(field: &Field, view: &View, near_m: f64, exposure: &[f32; 6]) -> ViewRender {
+    let (width, height) = (view.camera.width_px as usize, view.camera.height_px as usize);
+    let world_from_camera: Matrix3<f64> = view.camera_from_world.rotation.inverse().to_rotation_matrix().into_inner();
+    let centre = view.centre();
+    let rows: Vec<Vec<([f32; 3], f32, f32)>> = (0..height)
+        .into_par_iter()
+        .map(|y| {
+            (0..width)
+                .map(|x| {
+                    let (u, v) = (x as f64 + 0.5, y as f64 + 0.5);
+                    let direction = pixel_direction(view, &world_from_camera, u, v);
+                    let r = field.render(&centre, &direction, near_m);
+                    let rgb = [0, 1, 2].map(|c| (r.rgb[c] * exposure[c] + exposure[c + 3]).clamp(0.0, 1.0));
+                    // Ray distance to depth along the optical axis: the ray (u, v, 1) has z = 1.
+                    let depth = match r.median_m {
+                        Some(t) if r.opacity > 0.5 => (t / view.camera.ray(u, v).norm()) as f32,
+                        _ => 0.0,
+                    };
+                    (rgb, depth, r.opacity)
+                })
+                .collect()
+        })
+        .collect();
+    let mut render = ViewRender {
+        width,
+        height,
+        rgb: Vec::with_capacity(width * height),
+        depth_m: Vec::with_capacity(width * height),
+        opacity: Vec::with_capacity(width * height),
+    };
+    for (rgb, depth, opacity) in rows.into_iter().flatten() {
+        render.rgb.push(rgb);
+        render.depth_m.push(depth);
+        render.opacity.push(opacity);
+    }
+    render
+}
+
+/// Peak signal-to-noise ratio of a render against the captured image (8-bit), dB.
+pub fn psnr_db(rendered: &[[f32; 3]], truth: &[[u8; 3]]) -> f64 {
+    let mut sum = 0.0;
+    for (r, t) in rendered.iter().zip(truth) {
+        for c in 0..3 {
+            let e = f64::from(r[c]) - f64::from(t[c]) / 255.0;
+            sum += e * e;
+        }
+    }
+    let mse = sum / (3 * rendered.len().max(1)) as f64;
+    -10.0 * mse.max(1e-12).log10()
+}
+
+/// The render as 8-bit RGB.
+pub fn to_rgb8(render: &ViewRender) -> Vec<u8> {
+    render.rgb.iter().flat_map(|p| p.map(|c| (c * 255.0).round() as u8)).collect()
+}
+
+/// Median-depth maps of `views` (the training views), kept inside `volume` where the
+/// opacity passes ½, each with the neighbours its points are checked against.
+pub fn depth_maps(field: &Field, views: &[View], volume: &Aabb, progress: &dyn Progress) -> Vec<DepthMap> {
+    progress.stage("depth", views.len());
+    let near_m = 2.0 * field.grid.lattice.voxel_m();
+    let centre = volume.centre();
+    let neighbour_params = MvsParams { neighbours: 4, ..MvsParams::default() };
+    let mut maps = Vec::with_capacity(views.len());
+    for (r, view) in views.iter().enumerate() {
+        if progress.cancelled() {
+            break;
+        }
+        let (width, height) = (view.camera.width_px as usize, view.camera.height_px as usize);
+        let world_from_camera = view.camera_from_world.inverse();
+        let rotation = world_from_camera.rotation.to_rotation_matrix().into_inner();
+        let centre_m = view.centre();
+        let depth_m: Vec<f32> = (0..width * height)
+            .into_par_iter()
+            .with_min_len(256)
+            .map(|i| {
+                let (x, y) = ((i % width) as f64 + 0.5, (i / width) as f64 + 0.5);
+                let ray = view.camera.ray(x, y);
+                let Some(t) = field.median_depth(&centre_m, &pixel_direction(view, &rotation, x, y), near_m) else {
+                    return 0.0;
+                };
+                // Ray distance to depth along the optical axis: the ray (u, v, 1) has z = 1.
+                let depth = t / ray.norm();
+                let point = world_from_camera * nalgebra::Point3::from(ray * depth);
+                if volume.contains(&point) { depth as f32 } else { 0.0 }
+            })
+            .collect();
+        let score = depth_m.iter().map(|&d| if d > 0.0 { 1.0 } else { 0.0 }).collect();
+        maps.push(DepthMap {
+            width,
+            height,
+            depth_m,
+            score,
+            neighbours: mvs::select_neighbours(views, r, &centre, &neighbour_params),
+        });
+        progress.advance();
+    }
+    maps
+}
+
+/// The points of `maps` that neighbour views agree on, outliers removed, with normals
+/// from the density gradient.
+pub fn points(field: &Field, views: &[View], maps: &[DepthMap], volume: &Aabb) -> Result<PointCloud, CloudError> {
+    let fusion_params =
+        FusionParams { relative_tolerance: 0.01, min_consistent: 2, voxel_m: volume.diagonal_m() / 1500.0 };
+    let fused = fusion::fuse(views, maps, &fusion_params)?;
+    if fused.len() < 17 {
+        return Ok(fused);
+    }
+    let mut cloud = filter::remove_statistical_outliers(&fused, 16, 2.5)?;
+    if let Some(normals) = cloud.normals.as_mut() {
+        for (normal, p) in normals.iter_mut().zip(&cloud.positions) {
+            // Density grows into the surface: its gradient points inwards. Where it
+            // disagrees with the depth map's camera-facing normal, the camera wins.
+            let Some(gradient) = field.grid.density_gradient(&p.coords) else { continue };
+            let Some(outward) = (-gradient).try_normalize(1e-9) else { continue };
+            *normal = if outward.dot(normal) < 0.0 { -outward } else { outward };
+        }
+    }
+    Ok(cloud)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn psnr_of_a_perfect_render_is_high_and_falls_with_the_error() {
+        let truth = vec![[128u8, 64, 255]; 100];
+        let perfect: Vec<[f32; 3]> = truth.iter().map(|p| p.map(|c| f32::from(c) / 255.0)).collect();
+        assert!(psnr_db(&perfect, &truth) > 100.0);
+        let off: Vec<[f32; 3]> = perfect.iter().map(|p| p.map(|c| c + 0.1)).collect();
+        assert!((psnr_db(&off, &truth) - 20.0).abs() < 1e-3, "an error of 0.1 everywhere is 20 dB");
+    }
+}

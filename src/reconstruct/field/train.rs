@@ -1,0 +1,272 @@
+//! Training the field on the capture's pixels: batches of random rays
+//! from the training views, the photometric loss with a learned exposure
+//! per image, total variation on the density, sparse Adam with an
+//! exponentially decaying learning rate, coarse-to-fine stages (the grid
+//! resampled finer, its densities rescaled so the opacity per metre
+//! stays), and the occupancy grid refreshed as free space is carved out.
+
+use nalgebra::{Matrix3, Vector3};
+use rayon::prelude::*;
+
+use super::grid::{Lattice, softplus, softplus_inverse};
+use super::occupancy::Occupancy;
+use super::optimise::{Adam, Shard, merged_gradient};
+use super::render::{Field, Ray};
+use crate::reconstruct::Progress;
+use crate::reconstruct::input::View;
+use crate::rng::SplitMix64;
+
+/// The training schedule and its weights.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrainParams {
+    /// Lattice points along the inner box's longest side at the last stage.
+    pub final_points: usize,
+    /// Stages: (resolution as a fraction of the last, iterations).
+    pub stages: Vec<(f64, usize)>,
+    /// Rays per step.
+    pub batch_rays: usize,
+    /// Adam's learning rates for raw density and raw colour.
+    pub learning_rate_density: f32,
+    /// …and colour.
+    pub learning_rate_colour: f32,
+    /// The learning rates fall exponentially to this fraction by the last step.
+    pub final_learning_rate_fraction: f32,
+    /// Weight of the density's total variation.
+    pub tv_weight: f32,
+    /// Absorption per step of the untrained field: nearly none, so surfaces
+    /// grow where the images need them instead of fog being carved away (DVGO).
+    pub initial_alpha: f32,
+    /// Cells whose corners all absorb less than this per step are skipped.
+    pub min_alpha: f32,
+    /// Steps between occupancy refreshes.
+    pub occupancy_every: usize,
+    /// Seed of the ray sampling.
+    pub seed: u64,
+}
+
+impl Default for TrainParams {
+    fn default() -> Self {
+        TrainParams {
+            final_points: 160,
+            stages: vec![(0.25, 1500), (0.5, 1500), (1.0, 800)],
+            batch_rays: 4096,
+            learning_rate_density: 0.1,
+            learning_rate_colour: 0.1,
+            final_learning_rate_fraction: 0.1,
+            tv_weight: 1e-5,
+            initial_alpha: 1e-6,
+            min_alpha: 1e-3,
+            occupancy_every: 100,
+            seed: 1,
+        }
+    }
+}
+
+/// The first stage's fewest steps.
+pub const MIN_FIRST_STAGE_STEPS: usize = 300;
+
+impl TrainParams {
+    /// Scales every stage's steps so they sum to about `total`; the first
+    /// keeps at least [`MIN_FIRST_STAGE_STEPS`] (surfaces must have grown out
+    /// of empty space before the occupancy grid skips anything), the others one.
+    pub fn scale_steps_to(&mut self, total: usize) {
+        let current: usize = self.stages.iter().map(|s| s.1).sum();
+        for (i, stage) in self.stages.iter_mut().enumerate() {
+            let least = if i == 0 { MIN_FIRST_STAGE_STEPS } else { 1 };
+            stage.1 = (stage.1 * total).div_ceil(current.max(1)).max(least);
+        }
+    }
+}
+
+/// A training view's rays, precomputed.
+struct TrainingView<'a> {
+    view: &'a View,
+    world_from_camera: Matrix3<f64>,
+    centre: Vector3<f64>,
+}
+
+/// How training went.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrainReport {
+    /// Steps taken.
+    pub iterations: usize,
+    /// Mean squared colour error per stage's last 50 steps.
+    pub stage_mse: Vec<f64>,
+    /// Samples evaluated per ray, per stage's last 50 steps.
+    pub samples_per_ray: Vec<f64>,
+    /// Occupied cells at the end, fraction.
+    pub occupied_fraction: f64,
+    /// Learned exposure per training view (gain RGB, offset RGB).
+    pub exposure: Vec<[f32; 6]>,
+}
+
+/// The unit world direction through pixel (u, v) of `view`.
+pub fn pixel_direction(view: &View, world_from_camera: &Matrix3<f64>, u: f64, v: f64) -> Vector3<f64> {
+    (world_from_camera * view.camera.ray(u, v)).normalize()
+}
+
+/// Trains a field on `views` over `inner`. `None` when cancelled.
+pub fn train(
+    views: &[&View],
+    inner: &crate::cloud::Aabb,
+    params: &TrainParams,
+    progress: &dyn Progress,
+) -> Option<(Field, TrainReport)> {
+    let training: Vec<TrainingView> = views
+        .iter()
+        .map(|v| TrainingView {
+            view: v,
+            world_from_camera: v.camera_from_world.rotation.inverse().to_rotation_matrix().into_inner(),
+            centre: v.centre(),
+        })
+        .collect();
+    let longest_m = (inner.max - inner.min).max();
+    let final_voxel_m = longest_m / params.final_points as f64;
+    let total: usize = params.stages.iter().map(|s| s.1).sum();
+    progress.stage("training", total);
+    let shards_count = rayon::current_num_threads().clamp(1, 8);
+    let mut rng = SplitMix64::new(params.seed);
+    let mut exposure = vec![[1.0f32, 1.0, 1.0, 0.0, 0.0, 0.0]; training.len()];
+    let mut field: Option<Field> = None;
+    let mut background_adam = None;
+    let mut exposure_adam = Adam::<6>::new(training.len(), [1e-3; 6]);
+    let mut step_global = 0usize;
+    let mut stage_mse = Vec::new();
+    let mut samples_per_ray = Vec::new();
+    for &(fraction, iterations) in &params.stages {
+        let lattice = Lattice::over(inner, final_voxel_m / fraction);
+        let mut current = match field.take() {
+            None => Field::new(lattice, params.initial_alpha),
+            Some(previous) => {
+                let ratio = (previous.grid.lattice.voxel_m() / lattice.voxel_m()) as f32;
+                let mut grid = previous.grid.resampled(lattice);
+                // Same opacity per metre with more, smaller steps.
+                for cell in &mut grid.cells {
+                    cell[0] = softplus_inverse((softplus(cell[0]) * ratio).max(1e-12));
+                }
+                let mut next = Field { occupied: Occupancy::all(lattice.len()), grid, background: previous.background };
+                next.update_occupancy(params.min_alpha);
+                next
+            }
+        };
+        let bins = current.background.bins.len();
+        let background_adam = background_adam.get_or_insert_with(|| Adam::<3>::new(bins, [0.01; 3]));
+        let mut adam = Adam::<4>::new(lattice.len(), [0.0; 4]);
+        let mut shards: Vec<Shard> =
+            (0..shards_count).map(|_| Shard::new(lattice.len(), bins, training.len())).collect();
+        let near_m = 2.0 * lattice.voxel_m();
+        let mut recent = Vec::new();
+        let mut recent_samples = Vec::new();
+        for iteration in 0..iterations {
+            if progress.cancelled() {
+                return None;
+            }
+            let decay = params.final_learning_rate_fraction.powf(step_global as f32 / total.max(1) as f32);
+            adam.learning_rate = [
+                params.learning_rate_density * decay,
+                params.learning_rate_colour * decay,
+                params.learning_rate_colour * decay,
+                params.learning_rate_colour * decay,
+            ];
+            let rays: Vec<(Ray, f64)> = (0..params.batch_rays)
+                .map(|_| {
+                    let image = rng.below(training.len());
+                    let t = &training[image];
+                    let camera = &t.view.camera;
+                    let (x, y) = (rng.below(camera.width_px as usize), rng.below(camera.height_px as usize));
+                    let pixel = t.view.rgb[y * camera.width_px as usize + x];
+                    let direction = pixel_direction(t.view, &t.world_from_camera, x as f64 + 0.5, y as f64 + 0.5);
+                    let target = pixel.map(|c| f32::from(c) / 255.0);
+                    (Ray { origin: t.centre, direction, target, image }, rng.uniform())
+                })
+                .collect();
+            let step = (step_global + 1) as u32;
+            let chunk = params.batch_rays.div_ceil(shards_count);
+            // The loss summed over the batch (Adam does not mind the scale).
+            let scale = 1.0;
+            let model = &current;
+            let exposures = &exposure;
+            shards.par_iter_mut().zip(rays.par_chunks(chunk)).for_each(|(shard, batch)| {
+                shard.begin(step);
+                let mut samples = Vec::with_capacity(256);
+                for (ray, jitter) in batch {
+                    model.train_ray(ray, &exposures[ray.image], near_m, *jitter, scale, shard, &mut samples);
+                }
+            });
+            // The density as it was, for the smoothness term while the pass updates it.
+            let density: Vec<f32> = current.grid.cells.par_iter().map(|c| c[0]).collect();
+            let (tv_weight, shards_ref) = (params.tv_weight, &shards);
+            adam.step(&mut current.grid.cells, |i| merged_gradient(shards_ref, i, &density, &lattice, tv_weight));
+            let mut background = vec![[0f32; 3]; bins];
+            let mut exposures = vec![[0f32; 6]; training.len()];
+            let (mut loss, mut count, mut sampled) = (0.0, 0usize, 0usize);
+            for shard in &shards {
+                for (total, g) in background.iter_mut().zip(&shard.background) {
+                    (0..3).for_each(|c| total[c] += g[c]);
+                }
+                for (total, g) in exposures.iter_mut().zip(&shard.exposure) {
+                    (0..6).for_each(|c| total[c] += g[c]);
+                }
+                loss += shard.loss;
+                count += shard.rays;
+                sampled += shard.samples;
+            }
+            background_adam.step(&mut current.background.bins, |i| Some(background[i]));
+            // The first image's exposure is the reference (colour and exposure trade off otherwise).
+            exposure_adam.step(&mut exposure, |i| (i > 0).then(|| exposures[i]));
+            recent.push(loss / (3 * count.max(1)) as f64);
+            recent_samples.push(sampled as f64 / count.max(1) as f64);
+            if recent.len() > 50 {
+                recent.remove(0);
+                recent_samples.remove(0);
+            }
+            // The first stage grows surfaces out of empty space: nothing is skipped until it ends.
+            if field_is_refined(&params.stages, fraction) && (iteration + 1) % params.occupancy_every == 0 {
+                current.update_occupancy(params.min_alpha);
+            }
+            step_global += 1;
+            progress.advance();
+        }
+        stage_mse.push(recent.iter().sum::<f64>() / recent.len().max(1) as f64);
+        samples_per_ray.push(recent_samples.iter().sum::<f64>() / recent_samples.len().max(1) as f64);
+        let inner_occupied = (0..lattice.len())
+            .filter(|&i| current.occupied.contains(i))
+            .filter(|&i| {
+                let [nx, ny, _] = lattice.dims;
+                let p = lattice.world(i % nx, (i / nx) % ny, i / (nx * ny));
+                lattice.normalised(&p).1 <= 1.0
+            })
+            .count();
+        tracing::debug!(
+            "field stage at {} points: mse {:.5}, occupied {:.3} ({} inner cells), {:.0} samples per ray",
+            lattice.len(),
+            stage_mse.last().copied().unwrap_or(f64::NAN),
+            current.occupied_fraction(),
+            inner_occupied,
+            samples_per_ray.last().copied().unwrap_or(f64::NAN)
+        );
+        field = Some(current);
+    }
+    let field = field?;
+    let occupied_fraction = field.occupied_fraction();
+    Some((field, TrainReport { iterations: step_global, stage_mse, samples_per_ray, occupied_fraction, exposure }))
+}
+
+/// Whether a stage after the first is running (its occupancy starts from a trained field).
+fn field_is_refined(stages: &[(f64, usize)], fraction: f64) -> bool {
+    stages.first().is_some_and(|s| s.0 != fraction)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn scaling_the_steps_keeps_the_stages_proportions() {
+        let mut params = TrainParams { stages: vec![(0.25, 100), (0.5, 300), (1.0, 600)], ..TrainParams::default() };
+        params.scale_steps_to(10_000);
+        assert_eq!(params.stages.iter().map(|s| s.1).collect::<Vec<_>>(), [1000, 3000, 6000]);
+        params.scale_steps_to(10);
+        assert_eq!(params.stages.iter().map(|s| s.1).collect::<Vec<_>>(), [MIN_FIRST_STAGE_STEPS, 3, 6]);
+    }
+}
