@@ -25,8 +25,10 @@
 //!     against ground truth.
 //!   * [`reconstruct`] — a dense cloud from a capture's images and poses:
 //!     the nerfstudio `transforms.json` reader (with undistortion), the
-//!     scene volume, plane-sweep multi-view stereo, depth-map fusion and
-//!     DTU-style scoring. (Its reader touches files; the rest is pure.)
+//!     scene volume, plane-sweep multi-view stereo, depth-map fusion, the
+//!     radiance field on a voxel grid (`field`) and DTU-style scoring. (Its
+//!     reader and the field's checkpoint and outputs touch files; the rest
+//!     is pure.)
 //! * **L1 protocol engines and L2 drivers**
 //!   * [`link`] — the MAVLink link layer: framing and signing, the I/O-free
 //!     microservice engines (heartbeat, command, mission transfer,

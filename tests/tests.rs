@@ -25,8 +25,9 @@
 //!   `status` and `record` through the binary against the simulator.
 //! * [`link`] — the live MAVLink link against the simulated vehicle:
 //!   discovery, statistics, blackout and recovery, corruption, signing.
-//! * [`reconstruct`] — multi-view stereo on the simulator's exact-pose
-//!   captures against the truth mesh; the command end to end.
+//! * [`reconstruct`] — multi-view stereo and the radiance field on the
+//!   simulator's exact-pose captures against the truth mesh (the field's
+//!   held-out PSNR and checkpoint too); the command end to end.
 //! * [`refine`] — bundle adjustment on the simulator's renders with GNSS
 //!   noise and bias and attitude noise in transforms.json: reprojection,
 //!   centres and attitude against the truth; the dataset written with its

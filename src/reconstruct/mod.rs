@@ -173,18 +173,27 @@ fn resolve_bounds(source: BoundsSource, capture: &input::Capture) -> Result<Boun
     }
 }
 
+/// The reading stage: the capture at the options' image size, and its seconds.
+fn read_stage(
+    dir: &Path,
+    options: &ReconstructOptions,
+    progress: &dyn Progress,
+) -> Result<(input::Capture, f64), ReconstructError> {
+    let started = Instant::now();
+    progress.stage("reading", 1);
+    let capture = input::read_capture(dir, options.max_side_px)?;
+    progress.advance();
+    Ok((capture, started.elapsed().as_secs_f64()))
+}
+
 /// Reconstructs the capture in `dir` with the `mvs` backend.
 pub fn reconstruct_mvs(
     dir: &Path,
     options: &ReconstructOptions,
     progress: &dyn Progress,
 ) -> Result<Reconstruction, ReconstructError> {
-    let started = Instant::now();
-    progress.stage("reading", 1);
-    let capture = input::read_capture(dir, options.max_side_px)?;
-    progress.advance();
+    let (capture, read_s) = read_stage(dir, options, progress)?;
     let path = capture.transforms_path.display().to_string();
-    let read_s = started.elapsed().as_secs_f64();
     if capture.views.len() < 3 {
         return Err(ReconstructError::TooFewViews { path, views: capture.views.len() });
     }

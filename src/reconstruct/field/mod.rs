@@ -27,7 +27,7 @@ pub mod train;
 use std::path::Path;
 use std::time::Instant;
 
-use super::input::{self, View};
+use super::input::View;
 use super::{Preset, Progress, ReconstructError, ReconstructOptions, Reconstruction, StageTimes};
 use render::Field;
 use train::{TrainParams, TrainReport};
@@ -105,12 +105,8 @@ pub fn reconstruct_field(
     params: &FieldParams,
     progress: &dyn Progress,
 ) -> Result<FieldReconstruction, ReconstructError> {
-    let started = Instant::now();
-    progress.stage("reading", 1);
-    let capture = input::read_capture(dir, options.max_side_px)?;
-    progress.advance();
+    let (capture, read_s) = super::read_stage(dir, options, progress)?;
     let path = capture.transforms_path.display().to_string();
-    let read_s = started.elapsed().as_secs_f64();
     let bounds = super::resolve_bounds(options.bounds, &capture)?;
     let is_heldout = |i: usize| params.holdout_every > 0 && i % params.holdout_every == params.holdout_every / 2;
     type Numbered = Vec<(usize, View)>;

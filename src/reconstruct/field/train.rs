@@ -48,7 +48,7 @@ impl Default for TrainParams {
     fn default() -> Self {
         TrainParams {
             final_points: 160,
-            stages: vec![(0.25, 1500), (0.5, 1500), (1.0, 800)],
+            stages: vec![(0.25, 1000), (0.5, 1000), (1.0, 1000)],
             batch_rays: 4096,
             learning_rate_density: 0.1,
             learning_rate_colour: 0.1,
