@@ -1,10 +1,10 @@
-//! Quality and speed of `reconstruct` (the `mvs` and `field` backends) on the issue's
+//! Quality and speed of `reconstruct` (the `mvs`, `field` and `hybrid` backends) on the issue's
 //! benchmark: the simulator's three scenes (tower, dog, chair), 100
 //! exact-pose frames at 320 × 240 each, scored against the visible part of
 //! the truth mesh — mean distance as a percentage of the bounding-box
 //! diagonal (accuracy and completeness) and the F-score at 1 % of it.
 //!
-//! `cargo bench --bench reconstruct [-- --backend mvs|field|both --views N --width W --height H
+//! `cargo bench --bench reconstruct [-- --backend mvs|field|hybrid|both|all --views N --width W --height H
 //! --scenes tower,dog,chair] [--neighbours N --planes N --best-of N]` (the last three override the
 //! standard preset's plane sweep) [--points N --iterations A,B,C]` (the field's final lattice and
 //! its stages' steps). The field's PSNR is on the held-out tenth of the views.
@@ -45,15 +45,17 @@ fn main() -> Result<(), Box<dyn Error>> {
     let backend = argument("--backend").unwrap_or_else(|| "both".into());
     let backends: Vec<&str> = match backend.as_str() {
         "both" => vec!["mvs", "field"],
+        "all" => vec!["mvs", "field", "hybrid"],
         "mvs" => vec!["mvs"],
         "field" => vec!["field"],
-        other => return Err(format!("--backend {other}: expected mvs, field or both").into()),
+        "hybrid" => vec!["hybrid"],
+        other => return Err(format!("--backend {other}: expected mvs, field, hybrid, both or all").into()),
     };
     println!("{views} exact-pose views at {width}×{height} px, {} threads", rayon::current_num_threads());
     println!(
-        "| scene | backend | points | accuracy % diag | completeness % diag | precision | recall | F@1% | held-out PSNR dB | train s | depth s | total s | peak MiB |"
+        "| scene | backend | points | accuracy % diag | completeness % diag | precision | recall | F@1% | held-out PSNR dB | prior s | train s | depth s | total s | peak MiB |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     for (name, backend) in scenes.split(',').flat_map(|n| backends.iter().map(move |b| (n, *b))) {
         let scene = Scene::builtin(name, Variant::Reference)?;
         let intrinsics = CameraIntrinsics::sim_at(width, height);
@@ -76,8 +78,12 @@ fn main() -> Result<(), Box<dyn Error>> {
         if let Some(n) = argument("--best-of") {
             options.mvs.best_of = n.parse()?;
         }
-        let (result, psnr): (Reconstruction, Option<f64>) = if backend == "field" {
-            let mut params = FieldParams::for_preset(Preset::Standard);
+        let (result, psnr): (Reconstruction, Option<f64>) = if backend != "mvs" {
+            let mut params = if backend == "hybrid" {
+                FieldParams::hybrid_for_preset(Preset::Standard)
+            } else {
+                FieldParams::for_preset(Preset::Standard)
+            };
             if let Some(n) = argument("--points") {
                 params.train.final_points = n.parse()?;
             }
@@ -116,7 +122,7 @@ fn main() -> Result<(), Box<dyn Error>> {
         let diagonal_m = (max - min).norm();
         let score = evaluate::score(&result.cloud.positions, &truth, 0.01 * diagonal_m)?;
         println!(
-            "| {name} | {backend} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {} | {:.1} | {:.1} | {:.1} | {:.0} |",
+            "| {name} | {backend} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {} | {:.1} | {:.1} | {:.1} | {:.1} | {:.0} |",
             result.cloud.len(),
             100.0 * score.accuracy_mean_m / diagonal_m,
             100.0 * score.completeness_mean_m / diagonal_m,
@@ -124,6 +130,7 @@ fn main() -> Result<(), Box<dyn Error>> {
             score.recall,
             score.f_score,
             psnr.map_or_else(|| "–".to_string(), |p| format!("{p:.2}")),
+            result.times.prior_s,
             result.times.train_s,
             result.times.depth_s,
             total_s,

@@ -28,6 +28,8 @@
 //! * [`reconstruct`] — multi-view stereo and the radiance field on the
 //!   simulator's exact-pose captures against the truth mesh (the field's
 //!   held-out PSNR and checkpoint too); the command end to end.
+//! * [`nerfstudio`] — the nerfstudio backend: a run's export mapped back
+//!   into the capture's frame; a missing install explained.
 //! * [`refine`] — bundle adjustment on the simulator's renders with GNSS
 //!   noise and bias and attitude noise in transforms.json: reprojection,
 //!   centres and attitude against the truth; the dataset written with its
@@ -53,6 +55,7 @@ mod ground_station;
 mod link;
 mod mqtt;
 mod mqtt_tls;
+mod nerfstudio;
 mod plan;
 mod projection;
 mod reconstruct;

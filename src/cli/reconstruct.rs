@@ -1,6 +1,6 @@
-//! `twinspect reconstruct CAPTURE_DIR --out CLOUD.ply [--backend mvs|field]
+//! `twinspect reconstruct CAPTURE_DIR --out CLOUD.ply [--backend mvs|field|hybrid|nerfstudio]
 //! [--preset fast|standard|high] [--spec SPEC.toml | --bounds …] [--refine]
-//! [--field-dir DIR]`.
+//! [--field-dir DIR] [--nerfstudio-dir DIR | --ns-transforms FILE --ns-export FILE]`.
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -12,6 +12,7 @@ use nalgebra::Point3;
 
 use crate::mission::spec::MissionSpec;
 use crate::reconstruct::field::{self, FieldParams, reconstruct_field};
+use crate::reconstruct::nerfstudio::{self, NerfstudioParams};
 use crate::reconstruct::{self, BoundsSource, Preset, Progress, ReconstructOptions, bounds};
 
 /// The reconstruction method.
@@ -21,6 +22,10 @@ pub enum Backend {
     Mvs,
     /// A radiance field on a voxel grid (the NeRF approach), trained on the images.
     Field,
+    /// The radiance field started from multi-view stereo: carved free space and a seeded surface.
+    Hybrid,
+    /// nerfstudio's nerfacto (needs nerfstudio and a GPU), its export mapped back to the capture's frame.
+    Nerfstudio,
 }
 
 /// `twinspect reconstruct`.
@@ -48,7 +53,7 @@ pub struct ReconstructArgs {
     /// First refine the poses from the images (`twinspect refine` in place, default priors).
     #[arg(long)]
     refine: bool,
-    /// The field backend's training steps in all (the preset's stages scaled to sum to it):
+    /// The field and hybrid backends' training steps in all (the preset's stages scaled to sum to it):
     /// fewer for a quick preview, more for detail.
     #[arg(long, value_parser = clap::value_parser!(u32).range(10..))]
     field_iterations: Option<u32>,
@@ -56,6 +61,17 @@ pub struct ReconstructArgs {
     /// (default: beside the cloud, CLOUD.field/).
     #[arg(long)]
     field_dir: Option<PathBuf>,
+    /// Where the nerfstudio backend keeps nerfstudio's run, export and logs
+    /// (default: beside the cloud, CLOUD.nerfstudio/).
+    #[arg(long)]
+    nerfstudio_dir: Option<PathBuf>,
+    /// With --backend nerfstudio: import a run trained elsewhere (a GPU server) instead of
+    /// running ns-train here: the run's dataparser_transforms.json…
+    #[arg(long, requires = "ns_export", conflicts_with = "nerfstudio_dir")]
+    ns_transforms: Option<PathBuf>,
+    /// …and the point_cloud.ply that `ns-export pointcloud` wrote for it.
+    #[arg(long, requires = "ns_transforms")]
+    ns_export: Option<PathBuf>,
 }
 
 fn parse_bounds(text: &str) -> Result<bounds::Bounds, String> {
@@ -128,6 +144,9 @@ impl Progress for Bar {
 
 /// Runs `twinspect reconstruct`.
 pub fn run(args: &ReconstructArgs) -> anyhow::Result<()> {
+    if args.ns_transforms.is_some() && args.backend != Backend::Nerfstudio {
+        anyhow::bail!("--ns-transforms and --ns-export import a nerfstudio run: use them with --backend nerfstudio");
+    }
     let bounds = match (&args.spec, args.bounds) {
         (Some(path), _) => BoundsSource::Given(bounds::from_spec(&MissionSpec::load(path)?)),
         (None, Some(b)) => BoundsSource::Given(b),
@@ -154,8 +173,12 @@ pub fn run(args: &ReconstructArgs) -> anyhow::Result<()> {
             progress.bar.finish_and_clear();
             (result?, None)
         }
-        Backend::Field => {
-            let mut params = FieldParams::for_preset(args.preset);
+        Backend::Field | Backend::Hybrid => {
+            let mut params = if args.backend == Backend::Hybrid {
+                FieldParams::hybrid_for_preset(args.preset)
+            } else {
+                FieldParams::for_preset(args.preset)
+            };
             if let Some(total) = args.field_iterations {
                 params.train.scale_steps_to(total as usize);
             }
@@ -172,6 +195,29 @@ pub fn run(args: &ReconstructArgs) -> anyhow::Result<()> {
                 dir.display()
             );
             (result.reconstruction, Some(summary))
+        }
+        Backend::Nerfstudio => {
+            let params = NerfstudioParams::for_preset(args.preset);
+            let work = args.nerfstudio_dir.clone().unwrap_or_else(|| args.out.with_extension("nerfstudio"));
+            let source = match (&args.ns_transforms, &args.ns_export) {
+                (Some(transforms), Some(export)) => nerfstudio::Source::Finished { transforms, export },
+                _ => nerfstudio::Source::Train { params: &params, work: &work },
+            };
+            let imported = matches!(source, nerfstudio::Source::Finished { .. });
+            let result = nerfstudio::reconstruct_nerfstudio(&args.capture_dir, &options, source, &progress);
+            progress.bar.finish_and_clear();
+            let result = result?;
+            let summary = if imported {
+                "nerfstudio: the export imported into the capture's frame".to_string()
+            } else {
+                format!(
+                    "nerfstudio: ns-train {:.1} s, ns-export {:.1} s; runs and logs in {}",
+                    result.times.train_s,
+                    result.times.depth_s,
+                    work.display()
+                )
+            };
+            (result, Some(summary))
         }
     };
     for (frame, reason) in &result.skipped {

@@ -75,24 +75,10 @@ pub fn from_cameras(views: &[View], fraction: f64) -> Option<Bounds> {
 mod tests {
     use super::*;
     use crate::reconstruct::input::Pinhole;
-    use nalgebra::{Isometry3, Translation3, UnitQuaternion};
 
     fn view_looking_at(eye: Vector3<f64>, target: Vector3<f64>) -> View {
-        let forward = (target - eye).normalize();
-        let up = if forward.z.abs() > 0.99 { Vector3::y() } else { Vector3::z() };
-        let right = forward.cross(&up).normalize();
-        let down = forward.cross(&right);
-        let rotation = nalgebra::Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[right, down, forward]));
-        let world_from_camera =
-            Isometry3::from_parts(Translation3::from(eye), UnitQuaternion::from_rotation_matrix(&rotation));
-        View {
-            file_path: String::new(),
-            frame_index: 0,
-            camera: Pinhole { width_px: 4, height_px: 4, fx_px: 4.0, fy_px: 4.0, cx_px: 2.0, cy_px: 2.0 },
-            camera_from_world: world_from_camera.inverse(),
-            gray: Vec::new(),
-            rgb: Vec::new(),
-        }
+        let camera = Pinhole { width_px: 4, height_px: 4, fx_px: 4.0, fy_px: 4.0, cx_px: 2.0, cy_px: 2.0 };
+        View::looking_at(eye, target, camera)
     }
 
     #[test]

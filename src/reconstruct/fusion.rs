@@ -72,6 +72,61 @@ fn agrees(
 /// One view's kept points: positions, normals, colours.
 type FusedPoints = (Vec<Point3<f64>>, Vec<Vector3<f64>>, Vec<[u8; 3]>);
 
+/// Pixel (x, y) of view `r` as a fused point with its camera-facing normal,
+/// when enough neighbour views agree on its depth (and it has the right and
+/// lower neighbours its normal needs).
+fn fused_point(
+    views: &[View],
+    maps: &[DepthMap],
+    r: usize,
+    x: usize,
+    y: usize,
+    params: &FusionParams,
+) -> Option<(Point3<f64>, Vector3<f64>)> {
+    let (view, map) = (&views[r], &maps[r]);
+    let point = back_project(view, map, x, y)?;
+    let pixel = (x as f64 + 0.5, y as f64 + 0.5);
+    let (mut agreeing, mut sum) = (0usize, Vector3::zeros());
+    for &n in &map.neighbours {
+        if let Some(theirs) = agrees(view, pixel, &views[n], &maps[n], &point, params.relative_tolerance) {
+            agreeing += 1;
+            sum += theirs - point;
+        }
+    }
+    if agreeing < params.min_consistent.min(map.neighbours.len()).max(1) {
+        return None;
+    }
+    // The mean of the agreeing estimates: their errors are
+    // independent, so the average is the better surface point.
+    let fused = point + sum / (agreeing + 1) as f64;
+    let right = back_project(view, map, x + 1, y)?;
+    let down = back_project(view, map, x, y + 1)?;
+    let mut normal = (right - point).cross(&(down - point)).try_normalize(1e-12)?;
+    if normal.dot(&(view.centre() - point.coords)) < 0.0 {
+        normal = -normal;
+    }
+    Some((fused, normal))
+}
+
+/// The maps with only the depths that neighbour views agree on (0 elsewhere).
+pub fn consistent_maps(views: &[View], maps: &[DepthMap], params: &FusionParams) -> Vec<DepthMap> {
+    (0..views.len())
+        .into_par_iter()
+        .map(|r| {
+            let map = &maps[r];
+            let mut kept = DepthMap { depth_m: vec![0.0; map.depth_m.len()], ..map.clone() };
+            for y in 1..map.height.saturating_sub(1) {
+                for x in 1..map.width.saturating_sub(1) {
+                    if fused_point(views, maps, r, x, y, params).is_some() {
+                        kept.depth_m[y * map.width + x] = map.depth_m[y * map.width + x];
+                    }
+                }
+            }
+            kept
+        })
+        .collect()
+}
+
 /// The fused cloud of `maps` (one per view, in view order).
 pub fn fuse(views: &[View], maps: &[DepthMap], params: &FusionParams) -> Result<PointCloud, CloudError> {
     let per_view: Vec<FusedPoints> = (0..views.len())
@@ -79,37 +134,10 @@ pub fn fuse(views: &[View], maps: &[DepthMap], params: &FusionParams) -> Result<
         .map(|r| {
             let (view, map) = (&views[r], &maps[r]);
             let (mut positions, mut normals, mut colors) = (Vec::new(), Vec::new(), Vec::new());
-            let centre = view.centre();
             for y in 1..map.height.saturating_sub(1) {
                 for x in 1..map.width.saturating_sub(1) {
-                    let Some(point) = back_project(view, map, x, y) else { continue };
-                    let pixel = (x as f64 + 0.5, y as f64 + 0.5);
-                    let (mut agreeing, mut sum) = (0usize, Vector3::zeros());
-                    for &n in &map.neighbours {
-                        if let Some(theirs) =
-                            agrees(view, pixel, &views[n], &maps[n], &point, params.relative_tolerance)
-                        {
-                            agreeing += 1;
-                            sum += theirs - point;
-                        }
-                    }
-                    if agreeing < params.min_consistent.min(map.neighbours.len()).max(1) {
-                        continue;
-                    }
-                    // The mean of the agreeing estimates: their errors are
-                    // independent, so the average is the better surface point.
-                    let fused = point + sum / (agreeing + 1) as f64;
-                    let (Some(right), Some(down)) =
-                        (back_project(view, map, x + 1, y), back_project(view, map, x, y + 1))
-                    else {
-                        continue;
-                    };
-                    let normal = (right - point).cross(&(down - point));
-                    let Some(mut normal) = normal.try_normalize(1e-12) else { continue };
-                    if normal.dot(&(centre - point.coords)) < 0.0 {
-                        normal = -normal;
-                    }
-                    positions.push(fused);
+                    let Some((point, normal)) = fused_point(views, maps, r, x, y, params) else { continue };
+                    positions.push(point);
                     normals.push(normal);
                     colors.push(view.rgb[y * map.width + x]);
                 }

@@ -118,6 +118,27 @@ impl View {
     pub fn forward(&self) -> Vector3<f64> {
         self.camera_from_world.rotation.inverse() * Vector3::z()
     }
+
+    /// An imageless view of `camera` at `eye` looking at `target` (image rows
+    /// downwards, world z up), for tests of the geometry.
+    #[cfg(test)]
+    pub(crate) fn looking_at(eye: Vector3<f64>, target: Vector3<f64>, camera: Pinhole) -> View {
+        let forward = (target - eye).normalize();
+        let up = if forward.z.abs() > 0.99 { Vector3::y() } else { Vector3::z() };
+        let right = forward.cross(&up).normalize();
+        let down = forward.cross(&right);
+        let rotation = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[right, down, forward]));
+        let world_from_camera =
+            Isometry3::from_parts(Translation3::from(eye), UnitQuaternion::from_rotation_matrix(&rotation));
+        View {
+            file_path: String::new(),
+            frame_index: 0,
+            camera,
+            camera_from_world: world_from_camera.inverse(),
+            gray: Vec::new(),
+            rgb: Vec::new(),
+        }
+    }
 }
 
 /// The frames read, and those skipped.

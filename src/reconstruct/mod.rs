@@ -5,7 +5,8 @@
 //! per view ([`mvs`]), fused by geometric consistency ([`fusion`]), cropped
 //! to the scene volume ([`bounds`]), outliers removed. The `field` backend
 //! is the radiance field, NeRF's approach on an explicit grid ([`field`]).
-//! The hybrid and nerfstudio backends of issue 7 are not built yet.
+//! The `nerfstudio` backend hands the capture to nerfstudio on a GPU
+//! machine and maps its export back ([`nerfstudio`]).
 
 pub mod bounds;
 pub mod evaluate;
@@ -13,6 +14,7 @@ pub mod field;
 pub mod fusion;
 pub mod input;
 pub mod mvs;
+pub mod nerfstudio;
 
 use std::path::Path;
 use std::time::Instant;
@@ -91,6 +93,8 @@ impl ReconstructOptions {
 pub struct StageTimes {
     /// Reading and undistorting the images.
     pub read_s: f64,
+    /// Multi-view stereo run as the hybrid field's prior (0 otherwise).
+    pub prior_s: f64,
     /// Training the radiance field (0 for multi-view stereo).
     pub train_s: f64,
     /// Depth maps.
@@ -137,6 +141,9 @@ pub enum ReconstructError {
     /// A cloud operation failed.
     #[error(transparent)]
     Cloud(#[from] CloudError),
+    /// nerfstudio is missing or failed.
+    #[error(transparent)]
+    Nerfstudio(#[from] nerfstudio::NerfstudioError),
     /// Stopped by the caller (Ctrl-C); nothing was written.
     #[error("stopped before the end: nothing written")]
     Cancelled,
@@ -186,6 +193,22 @@ fn read_stage(
     Ok((capture, started.elapsed().as_secs_f64()))
 }
 
+/// The `mvs` backend's cloud of the depth maps of `views`: fused, thinned to
+/// 1/1500 of the volume's diagonal, outliers removed; `None` when fewer than
+/// ten points agree.
+pub(crate) fn stereo_cloud(
+    views: &[input::View],
+    maps: &[mvs::DepthMap],
+    bounds: &Bounds,
+) -> Result<Option<PointCloud>, CloudError> {
+    let fusion = FusionParams { voxel_m: bounds.diagonal_m() / 1500.0, ..FusionParams::default() };
+    let fused = fusion::fuse(views, maps, &fusion)?;
+    if fused.len() < 10 {
+        return Ok(None);
+    }
+    filter::remove_statistical_outliers(&fused, 16, 2.5).map(Some)
+}
+
 /// Reconstructs the capture in `dir` with the `mvs` backend.
 pub fn reconstruct_mvs(
     dir: &Path,
@@ -207,12 +230,7 @@ pub fn reconstruct_mvs(
     let depth_s = started.elapsed().as_secs_f64();
     progress.stage("fusion", 1);
     let started = Instant::now();
-    let fusion = FusionParams { voxel_m: bounds.diagonal_m() / 1500.0, ..FusionParams::default() };
-    let fused = fusion::fuse(&capture.views, &maps, &fusion)?;
-    if fused.len() < 10 {
-        return Err(ReconstructError::Empty(path));
-    }
-    let cloud = filter::remove_statistical_outliers(&fused, 16, 2.5)?;
+    let cloud = stereo_cloud(&capture.views, &maps, &bounds)?.ok_or(ReconstructError::Empty(path))?;
     let fuse_s = started.elapsed().as_secs_f64();
     progress.advance();
     Ok(Reconstruction {
@@ -220,6 +238,6 @@ pub fn reconstruct_mvs(
         bounds,
         views: capture.views.len(),
         skipped: capture.skipped,
-        times: StageTimes { read_s, train_s: 0.0, depth_s, fuse_s },
+        times: StageTimes { read_s, prior_s: 0.0, train_s: 0.0, depth_s, fuse_s },
     })
 }

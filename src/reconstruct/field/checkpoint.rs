@@ -56,7 +56,7 @@ pub fn encode(field: &Field) -> Vec<u8> {
             out.extend_from_slice(&v.to_le_bytes());
         }
     }
-    out.extend((0..lattice.len()).map(|i| u8::from(field.occupied.contains(i))));
+    out.extend((0..lattice.len()).map(|i| u8::from(field.occupancy().contains(i))));
     out.extend_from_slice(&(field.background.bins.len() as u32).to_le_bytes());
     for bin in &field.background.bins {
         for v in bin {
@@ -126,7 +126,7 @@ pub fn decode(bytes: &[u8]) -> Result<Field, String> {
     if at != bytes.len() {
         return Err(format!("{} bytes after the end", bytes.len() - at));
     }
-    Ok(Field { grid: Grid { lattice, cells }, occupied, background: Background { bins: background } })
+    Ok(Field::from_parts(Grid { lattice, cells }, occupied, Background { bins: background }))
 }
 
 #[cfg(test)]
@@ -140,7 +140,9 @@ mod tests {
         let lattice = Lattice::over(&Aabb { min: Point3::new(0.0, 0.0, 0.0), max: Point3::new(1.0, 2.0, 1.0) }, 0.2);
         let mut field = Field::new(lattice, 0.01);
         field.grid.cells[5] = [1.5, -2.0, 0.25, 3.0];
-        field.occupied.set(7, false);
+        let mut occupied = field.occupancy().clone();
+        occupied.set(7, false);
+        field.set_occupancy(occupied);
         field.background.bins[3] = [0.1, 0.2, 0.3];
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("field.bin");

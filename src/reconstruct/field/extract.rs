@@ -111,7 +111,10 @@ pub fn depth_maps(field: &Field, views: &[View], volume: &Aabb, progress: &dyn P
             .map(|i| {
                 let (x, y) = ((i % width) as f64 + 0.5, (i / width) as f64 + 0.5);
                 let ray = view.camera.ray(x, y);
-                let Some(t) = field.median_depth(&centre_m, &pixel_direction(view, &rotation, x, y), near_m) else {
+                let direction = pixel_direction(view, &rotation, x, y);
+                // Only points in the volume are kept: a ray is marched only as far as it.
+                let Some(far_m) = exit_m(&centre_m, &direction, volume) else { return 0.0 };
+                let Some(t) = field.median_depth(&centre_m, &direction, near_m, far_m) else {
                     return 0.0;
                 };
                 // Ray distance to depth along the optical axis: the ray (u, v, 1) has z = 1.
@@ -131,6 +134,19 @@ pub fn depth_maps(field: &Field, views: &[View], volume: &Aabb, progress: &dyn P
         progress.advance();
     }
     maps
+}
+
+/// Where a ray from `origin` leaves `volume`, metres; `None` when it misses it
+/// (or has it behind).
+fn exit_m(origin: &nalgebra::Vector3<f64>, direction: &nalgebra::Vector3<f64>, volume: &Aabb) -> Option<f64> {
+    let (mut enter_m, mut exit_m) = (f64::NEG_INFINITY, f64::INFINITY);
+    for i in 0..3 {
+        let (a, b) = ((volume.min[i] - origin[i]) / direction[i], (volume.max[i] - origin[i]) / direction[i]);
+        // A zero component gives ±∞ (or NaN on the slab's face, which min/max drop).
+        enter_m = enter_m.max(a.min(b));
+        exit_m = exit_m.min(a.max(b));
+    }
+    (exit_m >= enter_m.max(0.0)).then_some(exit_m)
 }
 
 /// The points of `maps` that neighbour views agree on, outliers removed, with normals
@@ -158,6 +174,18 @@ pub fn points(field: &Field, views: &[View], maps: &[DepthMap], volume: &Aabb) -
 #[cfg(test)]
 mod tests {
     use super::*;
+    use nalgebra::{Point3, Vector3};
+
+    #[test]
+    fn a_ray_leaves_the_volume_where_its_far_face_is_and_a_miss_has_no_exit() {
+        let volume = Aabb { min: Point3::new(-1.0, -1.0, -1.0), max: Point3::new(1.0, 1.0, 1.0) };
+        let origin = Vector3::new(-5.0, 0.0, 0.0);
+        assert_eq!(exit_m(&origin, &Vector3::x(), &volume), Some(6.0));
+        assert_eq!(exit_m(&origin, &-Vector3::x(), &volume), None, "the volume is behind");
+        assert_eq!(exit_m(&origin, &Vector3::y(), &volume), None, "parallel to it, outside");
+        let inside = exit_m(&Vector3::zeros(), &Vector3::new(1.0, 1.0, 0.0).normalize(), &volume).unwrap();
+        assert!((inside - 2f64.sqrt()).abs() < 1e-12, "{inside}");
+    }
 
     #[test]
     fn psnr_of_a_perfect_render_is_high_and_falls_with_the_error() {

@@ -8,7 +8,9 @@
 //! points are the cloud ([`extract`]). One view in ten is held out: its
 //! render's PSNR measures the field. The trained field, the held-out
 //! renders and a summary are written beside the cloud ([`checkpoint`],
-//! [`output`]).
+//! [`output`]). The `hybrid` backend is the same field started from
+//! multi-view stereo ([`prior`]): carved free space and a seeded surface,
+//! so it needs a fraction of the steps.
 
 // The colour channels of parallel arrays (raw, activated, gradient) are
 // indexed together; iterator chains over three arrays read worse.
@@ -21,6 +23,7 @@ pub mod grid;
 pub mod occupancy;
 pub mod optimise;
 pub mod output;
+pub mod prior;
 pub mod render;
 pub mod train;
 
@@ -41,6 +44,8 @@ pub struct FieldParams {
     pub holdout_every: usize,
     /// The field's inner box is the structure's volume grown by this fraction per side.
     pub volume_margin: f64,
+    /// Start from multi-view stereo (the `hybrid` backend).
+    pub stereo_prior: bool,
 }
 
 impl FieldParams {
@@ -56,7 +61,19 @@ impl FieldParams {
                 TrainParams { final_points: 256, stages: vec![(0.25, 800), (0.5, 1200), (1.0, 3000)], ..base }
             }
         };
-        FieldParams { train, holdout_every: 10, volume_margin: 0.1 }
+        FieldParams { train, holdout_every: 10, volume_margin: 0.1, stereo_prior: false }
+    }
+
+    /// The `hybrid` backend's settings of a preset: the field's resolution,
+    /// no coarsest stage (the stereo prior gives the shape), a third of the steps.
+    pub fn hybrid_for_preset(preset: Preset) -> FieldParams {
+        let field = FieldParams::for_preset(preset);
+        let stages = match preset {
+            Preset::Fast => vec![(0.5, 200), (1.0, 400)],
+            Preset::Standard => vec![(0.5, 300), (1.0, 700)],
+            Preset::High => vec![(0.5, 500), (1.0, 1500)],
+        };
+        FieldParams { train: TrainParams { stages, ..field.train }, stereo_prior: true, ..field }
     }
 }
 
@@ -98,7 +115,26 @@ impl FieldReconstruction {
     }
 }
 
-/// Reconstructs the capture in `dir` with the `field` backend.
+/// Multi-view stereo on the training views, as the hybrid field's prior.
+fn stereo_prior(
+    views: &[View],
+    bounds: &super::bounds::Bounds,
+    options: &ReconstructOptions,
+    progress: &dyn Progress,
+) -> Result<prior::Prior, ReconstructError> {
+    progress.stage("stereo prior", views.len());
+    let maps = super::mvs::depth_maps(views, bounds, &options.mvs, progress);
+    if progress.cancelled() {
+        return Err(ReconstructError::Cancelled);
+    }
+    let depths = super::fusion::consistent_maps(views, &maps, &super::fusion::FusionParams::default());
+    // Fewer than ten stereo points: nothing to seed, only what the depths carve.
+    let surface = super::stereo_cloud(views, &maps, bounds)?.unwrap_or_default();
+    Ok(prior::Prior { depths, surface })
+}
+
+/// Reconstructs the capture in `dir` with the `field` backend (or `hybrid`,
+/// with [`FieldParams::stereo_prior`]).
 pub fn reconstruct_field(
     dir: &Path,
     options: &ReconstructOptions,
@@ -119,8 +155,12 @@ pub fn reconstruct_field(
     let margin = (bounds.max - bounds.min) * params.volume_margin;
     let inner = crate::cloud::Aabb { min: bounds.min - margin, max: bounds.max + margin };
     let started = Instant::now();
+    let prior = if params.stereo_prior { Some(stereo_prior(&views, &bounds, options, progress)?) } else { None };
+    let prior_s = started.elapsed().as_secs_f64();
+    let started = Instant::now();
     let refs: Vec<&View> = views.iter().collect();
-    let (field, report) = train::train(&refs, &inner, &params.train, progress).ok_or(ReconstructError::Cancelled)?;
+    let (field, report) =
+        train::train(&refs, &inner, &params.train, prior.as_ref(), progress).ok_or(ReconstructError::Cancelled)?;
     let train_s = started.elapsed().as_secs_f64();
 
     let started = Instant::now();
@@ -163,7 +203,7 @@ pub fn reconstruct_field(
             bounds,
             views: views.len(),
             skipped: capture.skipped,
-            times: StageTimes { read_s, train_s, depth_s, fuse_s },
+            times: StageTimes { read_s, prior_s, train_s, depth_s, fuse_s },
         },
         field,
         heldout,

@@ -1,6 +1,7 @@
 //! Which cells may hold matter, one bit per cell: small enough (a 2-million
 //! cell lattice in 256 KiB) to stay in cache while every marching step
-//! looks it up.
+//! looks it up; and the same per block of [`BLOCK_CELLS`]³ cells, so a ray
+//! crosses empty space a block at a time instead of a half-cell at a time.
 
 /// A set of cells, as bits.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -59,6 +60,41 @@ impl Occupancy {
     }
 }
 
+/// Cells per block edge.
+pub const BLOCK_CELLS: usize = 8;
+
+/// Blocks of [`BLOCK_CELLS`]³ cells with any occupied cell.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Blocks {
+    /// Blocks per axis.
+    dims: [usize; 3],
+    occupied: Occupancy,
+}
+
+impl Blocks {
+    /// The blocks of `cells`, a lattice of `lattice_dims` points (cells indexed by their lowest corner).
+    pub fn of(cells: &Occupancy, lattice_dims: [usize; 3]) -> Blocks {
+        let dims = lattice_dims.map(|n| n.div_ceil(BLOCK_CELLS));
+        let [nx, ny, _] = lattice_dims;
+        let mut occupied = Occupancy::from_fn(dims[0] * dims[1] * dims[2], |_| false);
+        for i in (0..cells.len()).filter(|&i| cells.contains(i)) {
+            let (x, y, z) = (i % nx, (i / nx) % ny, i / (nx * ny));
+            occupied.set(Self::index_in(dims, [x, y, z].map(|c| c / BLOCK_CELLS)), true);
+        }
+        Blocks { dims, occupied }
+    }
+
+    fn index_in(dims: [usize; 3], block: [usize; 3]) -> usize {
+        (block[2] * dims[1] + block[1]) * dims[0] + block[0]
+    }
+
+    /// Whether the block holding cell (x, y, z) has an occupied cell.
+    #[inline]
+    pub fn contains_cell(&self, cell: [usize; 3]) -> bool {
+        self.occupied.contains(Self::index_in(self.dims, cell.map(|c| c / BLOCK_CELLS)))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -73,5 +109,16 @@ mod tests {
         assert!(!set.contains(63) && set.contains(64));
         assert!(!set.contains(500), "beyond the end is empty");
         assert_eq!(Occupancy::all(70).count(), 70);
+    }
+
+    #[test]
+    fn a_block_is_occupied_when_any_of_its_cells_is() {
+        let dims = [20, 10, 9];
+        let cells = Occupancy::from_fn(20 * 10 * 9, |i| i == (8 * 10 + 9) * 20 + 17);
+        let blocks = Blocks::of(&cells, dims);
+        assert!(blocks.contains_cell([17, 9, 8]) && blocks.contains_cell([16, 8, 8]));
+        assert!(
+            !blocks.contains_cell([15, 9, 8]) && !blocks.contains_cell([17, 7, 8]) && !blocks.contains_cell([17, 9, 7])
+        );
     }
 }

@@ -14,7 +14,7 @@ use nalgebra::Vector3;
 
 use super::background::Background;
 use super::grid::{CHANNELS, Cell, Grid, Lattice, Location, OUTER_WIDTH, corner_weights, sigmoid, softplus};
-use super::occupancy::Occupancy;
+use super::occupancy::{BLOCK_CELLS, Blocks, Occupancy};
 use super::optimise::Shard;
 
 /// Marching step, in lattice cells.
@@ -29,7 +29,9 @@ pub struct Field {
     /// Raw density and colour.
     pub grid: Grid,
     /// Per cell (indexed by its lowest corner): whether a sample there can be non-empty.
-    pub occupied: Occupancy,
+    occupied: Occupancy,
+    /// The same per block of cells, for skipping empty space.
+    blocks: Blocks,
     /// What rays see beyond the lattice.
     pub background: Background,
 }
@@ -74,13 +76,31 @@ impl Field {
     pub fn new(lattice: Lattice, initial_alpha: f32) -> Field {
         let sigma = -(1.0 - initial_alpha).ln() / STEP_CELLS;
         let grid = Grid::filled(lattice, [super::grid::softplus_inverse(sigma), 0.0, 0.0, 0.0]);
-        Field { occupied: Occupancy::all(lattice.len()), grid, background: Background::default() }
+        Field::from_parts(grid, Occupancy::all(lattice.len()), Background::default())
+    }
+
+    /// A field of these parts (`occupied` over the grid's cells).
+    pub fn from_parts(grid: Grid, occupied: Occupancy, background: Background) -> Field {
+        let blocks = Blocks::of(&occupied, grid.lattice.dims);
+        Field { grid, occupied, blocks, background }
+    }
+
+    /// Which cells may hold matter.
+    pub fn occupancy(&self) -> &Occupancy {
+        &self.occupied
+    }
+
+    /// Replaces which cells may hold matter.
+    pub fn set_occupancy(&mut self, occupied: Occupancy) {
+        self.blocks = Blocks::of(&occupied, self.grid.lattice.dims);
+        self.occupied = occupied;
     }
 
     /// Marks as empty the cells with no lattice point within one point of
     /// their corners that absorbs `min_alpha` per step or more (the margin
-    /// lets a surface still move or grow by a cell).
-    pub fn update_occupancy(&mut self, min_alpha: f32) {
+    /// lets a surface still move or grow by a cell), and those outside
+    /// `allowed` when given.
+    pub fn update_occupancy(&mut self, min_alpha: f32, allowed: Option<&Occupancy>) {
         let min_raw = super::grid::softplus_inverse(-(1.0 - min_alpha).ln() / STEP_CELLS);
         let lattice = self.grid.lattice;
         let [nx, ny, nz] = lattice.dims;
@@ -94,10 +114,15 @@ impl Field {
             }
         }
         let offsets = lattice.corner_offsets();
-        self.occupied = Occupancy::from_fn(lattice.len(), |i| {
+        let occupied = Occupancy::from_fn(lattice.len(), |i| {
             let (x, y, z) = (i % nx, (i / nx) % ny, i / (nx * ny));
-            x + 1 < nx && y + 1 < ny && z + 1 < nz && offsets.iter().any(|o| mask[i + o])
+            x + 1 < nx
+                && y + 1 < ny
+                && z + 1 < nz
+                && allowed.is_none_or(|a| a.contains(i))
+                && offsets.iter().any(|o| mask[i + o])
         });
+        self.set_occupancy(occupied);
     }
 
     /// Fraction of cells marked occupied.
@@ -105,25 +130,37 @@ impl Field {
         self.occupied.count() as f64 / self.occupied.len().max(1) as f64
     }
 
-    /// Walks the ray from `near_m`, calling `visit(location, raw, t_m, step_m)` at each
-    /// occupied sample until it returns false or the ray leaves the lattice.
+    /// Walks the ray from `near_m` to `far_m`, calling `visit(location, raw, t_m, step_m)` at each
+    /// occupied sample until it returns false or the ray leaves the lattice. In the
+    /// inner box an empty block is crossed in one stride of whole steps, so the
+    /// samples are the ones the half-cell walk would have taken.
     fn march(
         &self,
         origin: &Vector3<f64>,
         direction: &Vector3<f64>,
         near_m: f64,
+        far_m: f64,
         jitter: f64,
         mut visit: impl FnMut(&Location, Cell, f64, f64) -> bool,
     ) {
         let lattice = &self.grid.lattice;
         let offsets = lattice.corner_offsets();
+        let [nx, ny, _] = lattice.dims;
         let unit_m = f64::from(STEP_CELLS) * lattice.voxel_m();
         let mut t = near_m + jitter * unit_m;
-        while let Some(location) = lattice.locate(&(origin + direction * t)) {
+        while t <= far_m {
+            let Some(location) = lattice.locate(&(origin + direction * t)) else { return };
+            let base = location.base;
+            let cell = [base % nx, (base / nx) % ny, base / (nx * ny)];
+            if location.radius <= 1.0 && !self.blocks.contains_cell(cell) {
+                let exit_m = self.block_exit_m(origin, direction, cell);
+                t += ((exit_m - t) / unit_m).ceil().max(1.0) * unit_m;
+                continue;
+            }
             // Radially the contraction shrinks distances by w / r²: step as far as half a cell there.
             let step_m =
                 if location.radius > 1.0 { unit_m * location.radius * location.radius / OUTER_WIDTH } else { unit_m };
-            if self.occupied.contains(location.base) {
+            if self.occupied.contains(base) {
                 let raw = self.grid.sample(&location, &offsets);
                 if !visit(&location, raw, t, step_m) {
                     return;
@@ -133,12 +170,32 @@ impl Field {
         }
     }
 
+    /// Where the ray leaves the block of `cell`, clipped to the inner box (beyond it
+    /// the lattice is contracted and blocks are no boxes in the world), metres.
+    fn block_exit_m(&self, origin: &Vector3<f64>, direction: &Vector3<f64>, cell: [usize; 3]) -> f64 {
+        let lattice = &self.grid.lattice;
+        let extent = 1.0 + OUTER_WIDTH;
+        let mut exit_m = f64::INFINITY;
+        for i in 0..3 {
+            if direction[i] == 0.0 {
+                continue;
+            }
+            let first = (cell[i] / BLOCK_CELLS * BLOCK_CELLS) as f64;
+            let g =
+                if direction[i] > 0.0 { (first + BLOCK_CELLS as f64).min((lattice.dims[i] - 1) as f64) } else { first };
+            let u = (g / (lattice.dims[i] - 1) as f64 * 2.0 * extent - extent).clamp(-1.0, 1.0);
+            let world = lattice.centre[i] + u * lattice.half_m[i];
+            exit_m = exit_m.min((world - origin[i]) / direction[i]);
+        }
+        exit_m
+    }
+
     /// Renders one ray (no jitter) starting `near_m` from its origin.
     pub fn render(&self, origin: &Vector3<f64>, direction: &Vector3<f64>, near_m: f64) -> Rendered {
         let mut transmittance = 1f32;
         let mut rgb = [0f32; 3];
         let mut median_m = None;
-        self.march(origin, direction, near_m, 0.5, |_, raw, t, step_m| {
+        self.march(origin, direction, near_m, f64::INFINITY, 0.5, |_, raw, t, step_m| {
             let alpha = 1.0 - (-softplus(raw[0]) * STEP_CELLS).exp();
             let weight = transmittance * alpha;
             if median_m.is_none() && 1.0 - transmittance + weight >= 0.5 && weight > 0.0 {
@@ -158,12 +215,19 @@ impl Field {
         Rendered { rgb, opacity: 1.0 - transmittance, median_m }
     }
 
-    /// The median depth alone (metres along the ray, where the opacity passes ½):
-    /// the march stops there, which is what makes extracting points cheap.
-    pub fn median_depth(&self, origin: &Vector3<f64>, direction: &Vector3<f64>, near_m: f64) -> Option<f64> {
+    /// The median depth alone (metres along the ray, where the opacity passes ½),
+    /// if it is nearer than `far_m`: the march stops there, which is what makes
+    /// extracting points cheap.
+    pub fn median_depth(
+        &self,
+        origin: &Vector3<f64>,
+        direction: &Vector3<f64>,
+        near_m: f64,
+        far_m: f64,
+    ) -> Option<f64> {
         let mut transmittance = 1f32;
         let mut median_m = None;
-        self.march(origin, direction, near_m, 0.5, |_, raw, t, step_m| {
+        self.march(origin, direction, near_m, far_m, 0.5, |_, raw, t, step_m| {
             let alpha = 1.0 - (-softplus(raw[0]) * STEP_CELLS).exp();
             let weight = transmittance * alpha;
             if 1.0 - transmittance + weight >= 0.5 && weight > 0.0 {
@@ -192,7 +256,7 @@ impl Field {
     ) -> f32 {
         samples.clear();
         let mut transmittance = 1f32;
-        self.march(&ray.origin, &ray.direction, near_m, jitter, |location, raw, _, _| {
+        self.march(&ray.origin, &ray.direction, near_m, f64::INFINITY, jitter, |location, raw, _, _| {
             let alpha = 1.0 - (-softplus(raw[0]) * STEP_CELLS).exp();
             let rgb = [sigmoid(raw[1]), sigmoid(raw[2]), sigmoid(raw[3])];
             samples.push(Sample { location: *location, density_slope: sigmoid(raw[0]), rgb, alpha, transmittance });
@@ -349,10 +413,15 @@ mod tests {
         assert!(rendered.rgb[0] > 0.95 && rendered.rgb[1] < 0.05, "{:?}", rendered.rgb);
         let median = rendered.median_m.unwrap();
         assert!((median - 3.3).abs() < 0.05, "the wall's face is 3.3 m away, got {median}");
-        assert_eq!(field.median_depth(&Vector3::new(-3.0, 0.0, 0.0), &Vector3::x(), 0.1), Some(median));
+        assert_eq!(field.median_depth(&Vector3::new(-3.0, 0.0, 0.0), &Vector3::x(), 0.1, f64::INFINITY), Some(median));
+        assert_eq!(
+            field.median_depth(&Vector3::new(-3.0, 0.0, 0.0), &Vector3::x(), 0.1, 3.2),
+            None,
+            "the wall is beyond 3.2 m"
+        );
         let missed = field.render(&Vector3::new(-3.0, 0.0, 0.0), &-Vector3::x(), 0.1);
         assert!(missed.opacity < 0.2 && missed.median_m.is_none());
-        assert_eq!(field.median_depth(&Vector3::new(-3.0, 0.0, 0.0), &-Vector3::x(), 0.1), None);
+        assert_eq!(field.median_depth(&Vector3::new(-3.0, 0.0, 0.0), &-Vector3::x(), 0.1, f64::INFINITY), None);
     }
 
     #[test]
@@ -361,10 +430,48 @@ mod tests {
         for cell in field.grid.cells.iter_mut() {
             cell[0] = -20.0;
         }
-        field.update_occupancy(1e-4);
+        field.update_occupancy(1e-4, None);
         assert_eq!(field.occupied_fraction(), 0.0);
         let rendered = field.render(&ray().origin, &ray().direction, 0.1);
         let background = field.background.colour(&Background::blend(&ray().direction));
         assert_eq!(rendered.rgb, background);
+    }
+
+    #[test]
+    fn skipping_empty_blocks_renders_exactly_what_the_half_cell_walk_renders() {
+        // A thin, lumpy shell of matter in a fine lattice: most blocks empty, a few full.
+        let lattice =
+            Lattice::over(&Aabb { min: Point3::new(-1.0, -1.0, -1.0), max: Point3::new(1.0, 1.0, 1.0) }, 0.04);
+        let mut field = Field::new(lattice, 1e-4);
+        let mut rng = crate::rng::SplitMix64::new(11);
+        for z in 0..lattice.dims[2] {
+            for y in 0..lattice.dims[1] {
+                for x in 0..lattice.dims[0] {
+                    let p = lattice.world(x, y, z);
+                    let i = lattice.index(x, y, z);
+                    let shell = (p.norm() - 0.6).abs() < 0.08 || (p - Vector3::new(0.7, 0.7, -0.7)).norm() < 0.1;
+                    field.grid.cells[i] =
+                        [if shell { 2.0 * rng.uniform() as f32 } else { -30.0 }, rng.uniform() as f32, 0.5, -0.5];
+                }
+            }
+        }
+        field.update_occupancy(1e-3, None);
+        let mut walking = field.clone();
+        walking.blocks = Blocks::of(&Occupancy::all(lattice.len()), lattice.dims);
+        assert!(field.blocks != walking.blocks, "some blocks must be empty for the test to mean anything");
+        for k in 0..200 {
+            let origin = Vector3::new(-3.0 + 0.01 * f64::from(k), 2.5 - 0.02 * f64::from(k), 0.3 + 0.01 * f64::from(k));
+            let target = Vector3::new(rng.uniform() - 0.5, rng.uniform() - 0.5, rng.uniform() - 0.5);
+            let direction = (target - origin).normalize();
+            let (fast, slow) = (field.render(&origin, &direction, 0.1), walking.render(&origin, &direction, 0.1));
+            for c in 0..3 {
+                assert!((fast.rgb[c] - slow.rgb[c]).abs() < 1e-5, "ray {k}: {:?} against {:?}", fast.rgb, slow.rgb);
+            }
+            assert!((fast.opacity - slow.opacity).abs() < 1e-5, "ray {k}");
+            match (fast.median_m, slow.median_m) {
+                (Some(a), Some(b)) => assert!((a - b).abs() < 1e-6, "ray {k}: median {a} against {b}"),
+                (a, b) => assert_eq!(a, b, "ray {k}"),
+            }
+        }
     }
 }

@@ -11,6 +11,7 @@ use rayon::prelude::*;
 use super::grid::{Lattice, softplus, softplus_inverse};
 use super::occupancy::Occupancy;
 use super::optimise::{Adam, Shard, merged_gradient};
+use super::prior::Prior;
 use super::render::{Field, Ray};
 use crate::reconstruct::Progress;
 use crate::reconstruct::input::View;
@@ -40,6 +41,8 @@ pub struct TrainParams {
     pub min_alpha: f32,
     /// Steps between occupancy refreshes.
     pub occupancy_every: usize,
+    /// With a stereo prior: absorption per step given around its points at the start.
+    pub prior_alpha: f32,
     /// Seed of the ray sampling.
     pub seed: u64,
 }
@@ -57,6 +60,7 @@ impl Default for TrainParams {
             initial_alpha: 1e-6,
             min_alpha: 1e-3,
             occupancy_every: 100,
+            prior_alpha: 0.3,
             seed: 1,
         }
     }
@@ -105,11 +109,14 @@ pub fn pixel_direction(view: &View, world_from_camera: &Matrix3<f64>, u: f64, v:
     (world_from_camera * view.camera.ray(u, v)).normalize()
 }
 
-/// Trains a field on `views` over `inner`. `None` when cancelled.
+/// Trains a field on `views` over `inner`, from a stereo `prior` when given
+/// (the hybrid backend: carved space is never sampled, the first stage starts
+/// from the stereo surface). `None` when cancelled.
 pub fn train(
     views: &[&View],
     inner: &crate::cloud::Aabb,
     params: &TrainParams,
+    prior: Option<&Prior>,
     progress: &dyn Progress,
 ) -> Option<(Field, TrainReport)> {
     let training: Vec<TrainingView> = views
@@ -134,9 +141,18 @@ pub fn train(
     let mut stage_mse = Vec::new();
     let mut samples_per_ray = Vec::new();
     for &(fraction, iterations) in &params.stages {
+        let stage_started = std::time::Instant::now();
         let lattice = Lattice::over(inner, final_voxel_m / fraction);
+        let allowed = prior.map(|p| p.allowed(&lattice, views));
         let mut current = match field.take() {
-            None => Field::new(lattice, params.initial_alpha),
+            None => {
+                let mut field = Field::new(lattice, params.initial_alpha);
+                if let (Some(prior), Some(allowed)) = (prior, &allowed) {
+                    prior.seed(&mut field.grid, params.prior_alpha);
+                    field.set_occupancy(allowed.clone());
+                }
+                field
+            }
             Some(previous) => {
                 let ratio = (previous.grid.lattice.voxel_m() / lattice.voxel_m()) as f32;
                 let mut grid = previous.grid.resampled(lattice);
@@ -144,8 +160,8 @@ pub fn train(
                 for cell in &mut grid.cells {
                     cell[0] = softplus_inverse((softplus(cell[0]) * ratio).max(1e-12));
                 }
-                let mut next = Field { occupied: Occupancy::all(lattice.len()), grid, background: previous.background };
-                next.update_occupancy(params.min_alpha);
+                let mut next = Field::from_parts(grid, Occupancy::all(lattice.len()), previous.background);
+                next.update_occupancy(params.min_alpha, allowed.as_ref());
                 next
             }
         };
@@ -222,7 +238,7 @@ pub fn train(
             }
             // The first stage grows surfaces out of empty space: nothing is skipped until it ends.
             if field_is_refined(&params.stages, fraction) && (iteration + 1) % params.occupancy_every == 0 {
-                current.update_occupancy(params.min_alpha);
+                current.update_occupancy(params.min_alpha, allowed.as_ref());
             }
             step_global += 1;
             progress.advance();
@@ -230,7 +246,7 @@ pub fn train(
         stage_mse.push(recent.iter().sum::<f64>() / recent.len().max(1) as f64);
         samples_per_ray.push(recent_samples.iter().sum::<f64>() / recent_samples.len().max(1) as f64);
         let inner_occupied = (0..lattice.len())
-            .filter(|&i| current.occupied.contains(i))
+            .filter(|&i| current.occupancy().contains(i))
             .filter(|&i| {
                 let [nx, ny, _] = lattice.dims;
                 let p = lattice.world(i % nx, (i / nx) % ny, i / (nx * ny));
@@ -238,8 +254,9 @@ pub fn train(
             })
             .count();
         tracing::debug!(
-            "field stage at {} points: mse {:.5}, occupied {:.3} ({} inner cells), {:.0} samples per ray",
+            "field stage at {} points: {:.1} s, mse {:.5}, occupied {:.3} ({} inner cells), {:.0} samples per ray",
             lattice.len(),
+            stage_started.elapsed().as_secs_f64(),
             stage_mse.last().copied().unwrap_or(f64::NAN),
             current.occupied_fraction(),
             inner_occupied,
