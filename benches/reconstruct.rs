@@ -6,8 +6,8 @@
 //!
 //! `cargo bench --bench reconstruct [-- --backend mvs|field|hybrid|both|all --views N --width W --height H
 //! --scenes tower,dog,chair] [--neighbours N --planes N --best-of N]` (the last three override the
-//! standard preset's plane sweep) [--points N --iterations A,B,C]` (the field's final lattice and
-//! its stages' steps). The field's PSNR is on the held-out tenth of the views.
+//! standard preset's plane sweep) [--points N --iterations A,B,C | --stages F:N,F:N,…]` (the
+//! field's final lattice and its stages' steps, or the stages themselves). The field's PSNR is on the held-out tenth of the views.
 //!
 //! Figures are wall-clock on this machine, printed, not asserted; peak
 //! memory is the process's high-water mark after each scene.
@@ -95,6 +95,16 @@ fn main() -> Result<(), Box<dyn Error>> {
             }
             if let Some(a) = argument("--tv") {
                 params.train.tv_weight = a.parse()?;
+            }
+            if let Some(list) = argument("--stages") {
+                // fraction:steps,fraction:steps,…
+                params.train.stages = list
+                    .split(',')
+                    .map(|s| {
+                        let (f, n) = s.split_once(':').ok_or("--stages: expected fraction:steps,…")?;
+                        Ok::<_, Box<dyn Error>>((f.parse()?, n.parse()?))
+                    })
+                    .collect::<Result<_, _>>()?;
             }
             if let Some(list) = argument("--iterations") {
                 let steps: Vec<usize> = list.split(',').map(str::parse).collect::<Result<_, _>>()?;

@@ -1,9 +1,10 @@
 //! Gradients and their optimiser. Each worker thread accumulates the
 //! gradients of its rays into a shard of its own (no atomics, no locks),
-//! stamping the lattice points it touched; one parallel pass over the
-//! lattice then sums the shards where stamped, adds the total-variation
-//! term and takes the Adam step there, leaving untouched points and their
-//! moments alone (lazy Adam, as DVGO's and Plenoxels' optimisers do).
+//! stamping and listing the lattice points it touched; one parallel pass
+//! over the listed points (a step touches a tenth of a large lattice or
+//! less) then sums the shards, adds the total-variation term, and Adam
+//! steps there, leaving untouched points and their moments alone (lazy
+//! Adam, as DVGO's and Plenoxels' optimisers do).
 
 use rayon::prelude::*;
 
@@ -14,6 +15,8 @@ pub struct Shard {
     /// Gradient per lattice point with the step that last touched it (valid
     /// where that is the current step; side by side, one cache line per access).
     grad: Vec<(Cell, u32)>,
+    /// The points stamped this step, each once.
+    touched: Vec<u32>,
     /// The step being accumulated.
     step: u32,
     /// Background gradients (raw RGB per bin).
@@ -33,6 +36,7 @@ impl Shard {
     pub fn new(points: usize, bins: usize, images: usize) -> Shard {
         Shard {
             grad: vec![([0.0; CHANNELS], 0); points],
+            touched: Vec::new(),
             step: 1,
             background: vec![[0.0; 3]; bins],
             exposure: vec![[0.0; 6]; images],
@@ -45,6 +49,7 @@ impl Shard {
     /// Forgets the last step's gradients (O(1) for the grid: the stamps move on).
     pub fn begin(&mut self, step: u32) {
         self.step = step;
+        self.touched.clear();
         self.background.iter_mut().for_each(|g| *g = [0.0; 3]);
         self.exposure.iter_mut().for_each(|g| *g = [0.0; 6]);
         self.loss = 0.0;
@@ -63,7 +68,13 @@ impl Shard {
         } else {
             *stamp = self.step;
             *g = gradient;
+            self.touched.push(index as u32);
         }
+    }
+
+    /// The points touched this step.
+    pub fn touched(&self) -> &[u32] {
+        &self.touched
     }
 
     /// The gradient of a touched point.
@@ -73,11 +84,19 @@ impl Shard {
     }
 }
 
+/// The points any of `shards` touched this step, ascending, each once.
+pub fn touched(shards: &[Shard]) -> Vec<u32> {
+    let mut all: Vec<u32> = shards.iter().flat_map(|s| s.touched.iter().copied()).collect();
+    all.par_sort_unstable();
+    all.dedup();
+    all
+}
+
 /// The summed gradient of lattice point `i` over `shards` plus the
 /// gradient of `weight · Σ (σᵢ − σⱼ)²` over its lattice neighbours on the
-/// raw density `density` (smoothing the free space the rays saw, against
-/// floaters); `None` when no ray touched it.
-pub fn merged_gradient(shards: &[Shard], i: usize, density: &[f32], lattice: &Lattice, weight: f32) -> Option<Cell> {
+/// raw density (channel 0 of `cells`: smoothing the free space the rays
+/// saw, against floaters); `None` when no ray touched it.
+pub fn merged_gradient(shards: &[Shard], i: usize, cells: &[Cell], lattice: &Lattice, weight: f32) -> Option<Cell> {
     let mut total: Option<Cell> = None;
     for shard in shards {
         if let Some(g) = shard.gradient(i) {
@@ -90,14 +109,14 @@ pub fn merged_gradient(shards: &[Shard], i: usize, density: &[f32], lattice: &La
     let mut total = total?;
     let [nx, ny, nz] = lattice.dims;
     let (x, y, z) = (i % nx, (i / nx) % ny, i / (nx * ny));
-    let here = density[i];
+    let here = cells[i][0];
     let mut tv = 0.0;
     for (at, n, stride) in [(x, nx, 1), (y, ny, nx), (z, nz, nx * ny)] {
         if at > 0 {
-            tv += here - density[i - stride];
+            tv += here - cells[i - stride][0];
         }
         if at + 1 < n {
-            tv += here - density[i + stride];
+            tv += here - cells[i + stride][0];
         }
     }
     total[0] += 2.0 * weight * tv;
@@ -128,29 +147,30 @@ impl<const N: usize> Adam<N> {
         Adam { m: vec![[0.0; N]; len], v: vec![[0.0; N]; len], learning_rate, t: 0 }
     }
 
-    /// One step, in parallel, over the parameters whose `gradient` is
-    /// `Some`; the others keep their values and moments.
+    /// One step over the parameters whose `gradient` is `Some`; the others
+    /// keep their values and moments.
     pub fn step(&mut self, params: &mut [[f32; N]], gradient: impl Fn(usize) -> Option<[f32; N]> + Sync) {
+        let gradients: Vec<(u32, [f32; N])> =
+            (0..params.len()).filter_map(|i| gradient(i).map(|g| (i as u32, g))).collect();
+        self.step_sparse(params, &gradients);
+    }
+
+    /// One step over the parameters listed with their gradients (each once).
+    pub fn step_sparse(&mut self, params: &mut [[f32; N]], gradients: &[(u32, [f32; N])]) {
         self.t += 1;
         let correction1 = 1.0 - BETA1.powi(self.t);
         let correction2 = 1.0 - BETA2.powi(self.t);
-        let learning_rate = self.learning_rate;
-        params
-            .par_iter_mut()
-            .zip(self.m.par_iter_mut())
-            .zip(self.v.par_iter_mut())
-            .enumerate()
-            .with_min_len(4096)
-            .for_each(|(i, ((p, m), v))| {
-                let Some(g) = gradient(i) else { return };
-                for c in 0..N {
-                    m[c] = BETA1 * m[c] + (1.0 - BETA1) * g[c];
-                    v[c] = BETA2 * v[c] + (1.0 - BETA2) * g[c] * g[c];
-                    let m_hat = m[c] / correction1;
-                    let v_hat = v[c] / correction2;
-                    p[c] -= learning_rate[c] * m_hat / (v_hat.sqrt() + EPSILON);
-                }
-            });
+        for &(i, g) in gradients {
+            let i = i as usize;
+            let (p, m, v) = (&mut params[i], &mut self.m[i], &mut self.v[i]);
+            for c in 0..N {
+                m[c] = BETA1 * m[c] + (1.0 - BETA1) * g[c];
+                v[c] = BETA2 * v[c] + (1.0 - BETA2) * g[c] * g[c];
+                let m_hat = m[c] / correction1;
+                let v_hat = v[c] / correction2;
+                p[c] -= self.learning_rate[c] * m_hat / (v_hat.sqrt() + EPSILON);
+            }
+        }
     }
 }
 
@@ -173,7 +193,8 @@ mod tests {
         b.add(3, [0.5, 0.0, 0.0, 0.0]);
         b.add(7, [0.0, 0.0, 2.0, 0.0]);
         let shards = [a, b];
-        let flat = vec![0.0; 27];
+        assert_eq!(touched(&shards), [3, 7]);
+        let flat = vec![[0.0; 4]; 27];
         assert_eq!(merged_gradient(&shards, 3, &flat, &lattice_3(), 1.0), Some([2.5, 1.0, 0.0, 0.0]));
         assert_eq!(merged_gradient(&shards, 7, &flat, &lattice_3(), 1.0), Some([0.0, 0.0, 2.0, 0.0]));
         assert_eq!(merged_gradient(&shards, 5, &flat, &lattice_3(), 1.0), None);
@@ -197,9 +218,9 @@ mod tests {
     #[test]
     fn total_variation_pulls_a_spike_towards_its_neighbours() {
         let lattice = lattice_3();
-        let mut density = vec![0.0f32; 27];
+        let mut density = vec![[0.0f32; 4]; 27];
         let centre = lattice.index(1, 1, 1);
-        density[centre] = 1.0;
+        density[centre][0] = 1.0;
         let mut shard = Shard::new(27, 1, 1);
         shard.begin(1);
         shard.add(centre, [0.0; 4]);
@@ -207,6 +228,6 @@ mod tests {
         let shards = [shard];
         let g = merged_gradient(&shards, centre, &density, &lattice, 0.5).unwrap();
         assert!((g[0] - 6.0).abs() < 1e-6, "six neighbours below it");
-        assert_eq!(merged_gradient(&shards, 0, &[0.0; 27], &lattice, 0.5).unwrap()[0], 0.0);
+        assert_eq!(merged_gradient(&shards, 0, &[[0.0; 4]; 27], &lattice, 0.5).unwrap()[0], 0.0);
     }
 }

@@ -153,6 +153,18 @@ impl Prior {
     }
 }
 
+/// `allowed` (over `coarse`'s cells) on the cells of `fine`: a fine cell is
+/// allowed when the coarse cell holding its centre is.
+pub fn resampled(coarse: &Lattice, allowed: &Occupancy, fine: &Lattice) -> Occupancy {
+    let [nx, ny, nz] = fine.dims;
+    Occupancy::from_fn(fine.len(), |i| {
+        let (x, y, z) = (i % nx, (i / nx) % ny, i / (nx * ny));
+        let far = fine.world((x + 1).min(nx - 1), (y + 1).min(ny - 1), (z + 1).min(nz - 1));
+        let centre = (fine.world(x, y, z) + far) / 2.0;
+        coarse.locate(&centre).is_none_or(|location| allowed.contains(location.base))
+    })
+}
+
 /// The raw colour whose logistic is `y` (0 < y < 1).
 fn logit(y: f32) -> f32 {
     (y / (1.0 - y)).ln()
@@ -241,5 +253,21 @@ mod tests {
         assert!((red - 200.0).abs() < 1.0, "red {red}");
         let far = grid.lattice.locate(&Vector3::new(-0.5, 0.01, 0.01)).unwrap().base;
         assert_eq!(grid.cells[far], [-10.0, 0.0, 0.0, 0.0], "a point far from the wall is untouched");
+    }
+
+    #[test]
+    fn a_finer_lattice_keeps_what_the_coarse_carving_kept() {
+        let coarse = lattice();
+        let fine = coarse.resized(0.05);
+        let [nx, ny, _] = coarse.dims;
+        let allowed = Occupancy::from_fn(coarse.len(), |i| {
+            let (x, y, z) = (i % nx, (i / nx) % ny, i / (nx * ny));
+            coarse.world(x, y, z).x < 0.0
+        });
+        let on_fine = resampled(&coarse, &allowed, &fine);
+        for (x, expected) in [(-0.53, true), (-0.2, true), (0.23, false), (0.61, false)] {
+            let base = fine.locate(&Vector3::new(x, 0.03, -0.02)).unwrap().base;
+            assert_eq!(on_fine.contains(base), expected, "x = {x} m");
+        }
     }
 }

@@ -10,8 +10,8 @@ use rayon::prelude::*;
 
 use super::grid::{Lattice, softplus, softplus_inverse};
 use super::occupancy::Occupancy;
-use super::optimise::{Adam, Shard, merged_gradient};
-use super::prior::Prior;
+use super::optimise::{self, Adam, Shard, merged_gradient};
+use super::prior::{self, Prior};
 use super::render::{Field, Ray};
 use crate::reconstruct::Progress;
 use crate::reconstruct::input::View;
@@ -138,12 +138,29 @@ pub fn train(
     let mut background_adam = None;
     let mut exposure_adam = Adam::<6>::new(training.len(), [1e-3; 6]);
     let mut step_global = 0usize;
+    let mut carved: Option<(Lattice, Occupancy)> = None;
     let mut stage_mse = Vec::new();
     let mut samples_per_ray = Vec::new();
     for &(fraction, iterations) in &params.stages {
         let stage_started = std::time::Instant::now();
         let lattice = Lattice::over(inner, final_voxel_m / fraction);
-        let allowed = prior.map(|p| p.allowed(&lattice, views));
+        // Carved once, on the first (coarsest) lattice: finer ones look it up.
+        let allowed = match (prior, &carved) {
+            (Some(prior), None) => {
+                let started = std::time::Instant::now();
+                let allowed = prior.allowed(&lattice, views);
+                tracing::debug!(
+                    "carved {} of {} cells in {:.1} s",
+                    allowed.len() - allowed.count(),
+                    allowed.len(),
+                    started.elapsed().as_secs_f64()
+                );
+                carved = Some((lattice, allowed.clone()));
+                Some(allowed)
+            }
+            (Some(_), Some((coarse, allowed))) => Some(prior::resampled(coarse, allowed, &lattice)),
+            (None, _) => None,
+        };
         let mut current = match field.take() {
             None => {
                 let mut field = Field::new(lattice, params.initial_alpha);
@@ -209,10 +226,14 @@ pub fn train(
                     model.train_ray(ray, &exposures[ray.image], near_m, *jitter, scale, shard, &mut samples);
                 }
             });
-            // The density as it was, for the smoothness term while the pass updates it.
-            let density: Vec<f32> = current.grid.cells.par_iter().map(|c| c[0]).collect();
-            let (tv_weight, shards_ref) = (params.tv_weight, &shards);
-            adam.step(&mut current.grid.cells, |i| merged_gradient(shards_ref, i, &density, &lattice, tv_weight));
+            // Every gradient first, from the field as it was (the smoothness term reads
+            // neighbours), then the updates.
+            let (tv_weight, shards_ref, cells) = (params.tv_weight, &shards, &current.grid.cells);
+            let gradients: Vec<(u32, [f32; 4])> = optimise::touched(&shards)
+                .par_iter()
+                .filter_map(|&i| merged_gradient(shards_ref, i as usize, cells, &lattice, tv_weight).map(|g| (i, g)))
+                .collect();
+            adam.step_sparse(&mut current.grid.cells, &gradients);
             let mut background = vec![[0f32; 3]; bins];
             let mut exposures = vec![[0f32; 6]; training.len()];
             let (mut loss, mut count, mut sampled) = (0.0, 0usize, 0usize);
