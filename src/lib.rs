@@ -26,9 +26,11 @@
 //!   * [`reconstruct`] — a dense cloud from a capture's images and poses:
 //!     the nerfstudio `transforms.json` reader (with undistortion), the
 //!     scene volume, plane-sweep multi-view stereo, depth-map fusion, the
-//!     radiance field on a voxel grid (`field`) and DTU-style scoring. (Its
-//!     reader and the field's checkpoint and outputs touch files; the rest
-//!     is pure.)
+//!     radiance field on a voxel grid (`field`, and its stereo head start
+//!     `field::prior` for the hybrid backend) and DTU-style scoring; the
+//!     nerfstudio hand-off (`nerfstudio`: child processes and the import
+//!     back into the capture's frame). (Its reader, the field's checkpoint
+//!     and outputs, and the nerfstudio runs touch files; the rest is pure.)
 //! * **L1 protocol engines and L2 drivers**
 //!   * [`link`] — the MAVLink link layer: framing and signing, the I/O-free
 //!     microservice engines (heartbeat, command, mission transfer,

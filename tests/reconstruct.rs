@@ -204,6 +204,46 @@ fn the_radiance_field_renders_held_out_views_and_its_points_lie_on_the_truth() {
 }
 
 #[test]
+fn the_hybrid_field_starts_from_stereo_and_its_cloud_meets_the_field_tests_bounds_in_half_the_steps() {
+    let scene = Scene::builtin("dog", Variant::Reference).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let truth = capture(&scene, 40, 160, 120, dir.path());
+    let bounds = structure_bounds(&scene);
+    let options = ReconstructOptions::new(Preset::Fast, BoundsSource::Given(bounds));
+    let mut params = FieldParams::hybrid_for_preset(Preset::Fast);
+    params.train.final_points = 64;
+    params.train.stages = vec![(0.5, 200), (1.0, 200)];
+    params.train.batch_rays = 2048;
+    let result = reconstruct_field(dir.path(), &options, &params, &reconstruct::Silent).unwrap();
+    let cloud = &result.reconstruction.cloud;
+    let diagonal_m = bounds.diagonal_m();
+    let score = evaluate::score(&cloud.positions, &truth, 0.01 * diagonal_m).unwrap();
+    let psnr = result.mean_psnr_db().unwrap();
+    println!(
+        "dog hybrid, 36 + 4 views 160×120, 64-point lattice, 400 steps: {} points, accuracy {:.3} % of the \
+         diagonal, completeness {:.3} %, F {:.3}, held-out PSNR {psnr:.2} dB, prior {:.1} s, train {:.1} s, \
+         samples per ray {:?}, occupied {:.3}",
+        cloud.len(),
+        100.0 * score.accuracy_mean_m / diagonal_m,
+        100.0 * score.completeness_mean_m / diagonal_m,
+        score.f_score,
+        result.reconstruction.times.prior_s,
+        result.reconstruction.times.train_s,
+        result.train.samples_per_ray,
+        result.train.occupied_fraction
+    );
+    assert!(result.reconstruction.times.prior_s > 0.0, "the stereo prior ran");
+    assert_eq!(result.train.iterations, 400);
+    // Half the plain field test's 800 steps, its cloud within that test's bounds. At this
+    // size the hybrid is the weaker of the two (this capture gives 22.6 dB, accuracy 0.61 %,
+    // F 0.83, against the field's 25.0 dB, 0.41 %, 0.91); at the benchmark's 320 × 240 it
+    // is the more accurate one (benches/reconstruct.rs, the README's table).
+    assert!(psnr >= 22.0, "held-out PSNR {psnr:.2} dB");
+    assert!(score.accuracy_mean_m <= 0.01 * diagonal_m && score.f_score >= 0.8, "{score:?}");
+    assert!(cloud.positions.iter().all(|p| bounds.contains(p)), "points outside the volume");
+}
+
+#[test]
 fn the_reconstruct_command_trains_a_field_and_writes_its_cloud_checkpoint_and_renders() {
     let scene = Scene::builtin("dog", Variant::Reference).unwrap();
     let dir = tempfile::tempdir().unwrap();

@@ -155,22 +155,34 @@ impl<const N: usize> Adam<N> {
         self.step_sparse(params, &gradients);
     }
 
-    /// One step over the parameters listed with their gradients (each once).
+    /// One step over the parameters listed with their gradients (each once,
+    /// ascending), in parallel over slices of the parameters.
     pub fn step_sparse(&mut self, params: &mut [[f32; N]], gradients: &[(u32, [f32; N])]) {
+        const SLICE: usize = 1 << 15;
         self.t += 1;
         let correction1 = 1.0 - BETA1.powi(self.t);
         let correction2 = 1.0 - BETA2.powi(self.t);
-        for &(i, g) in gradients {
-            let i = i as usize;
-            let (p, m, v) = (&mut params[i], &mut self.m[i], &mut self.v[i]);
-            for c in 0..N {
-                m[c] = BETA1 * m[c] + (1.0 - BETA1) * g[c];
-                v[c] = BETA2 * v[c] + (1.0 - BETA2) * g[c] * g[c];
-                let m_hat = m[c] / correction1;
-                let v_hat = v[c] / correction2;
-                p[c] -= self.learning_rate[c] * m_hat / (v_hat.sqrt() + EPSILON);
-            }
-        }
+        let learning_rate = self.learning_rate;
+        params
+            .par_chunks_mut(SLICE)
+            .zip(self.m.par_chunks_mut(SLICE))
+            .zip(self.v.par_chunks_mut(SLICE))
+            .enumerate()
+            .for_each(|(k, ((p, m), v))| {
+                let start = k * SLICE;
+                let first = gradients.partition_point(|g| (g.0 as usize) < start);
+                let end = gradients.partition_point(|g| (g.0 as usize) < start + SLICE);
+                for &(i, g) in &gradients[first..end] {
+                    let j = i as usize - start;
+                    for c in 0..N {
+                        m[j][c] = BETA1 * m[j][c] + (1.0 - BETA1) * g[c];
+                        v[j][c] = BETA2 * v[j][c] + (1.0 - BETA2) * g[c] * g[c];
+                        let m_hat = m[j][c] / correction1;
+                        let v_hat = v[j][c] / correction2;
+                        p[j][c] -= learning_rate[c] * m_hat / (v_hat.sqrt() + EPSILON);
+                    }
+                }
+            });
     }
 }
 

@@ -151,12 +151,6 @@ impl Field {
         while t <= far_m {
             let Some(location) = lattice.locate(&(origin + direction * t)) else { return };
             let base = location.base;
-            let cell = [base % nx, (base / nx) % ny, base / (nx * ny)];
-            if location.radius <= 1.0 && !self.blocks.contains_cell(cell) {
-                let exit_m = self.block_exit_m(origin, direction, cell);
-                t += ((exit_m - t) / unit_m).ceil().max(1.0) * unit_m;
-                continue;
-            }
             // Radially the contraction shrinks distances by w / r²: step as far as half a cell there.
             let step_m =
                 if location.radius > 1.0 { unit_m * location.radius * location.radius / OUTER_WIDTH } else { unit_m };
@@ -164,6 +158,15 @@ impl Field {
                 let raw = self.grid.sample(&location, &offsets);
                 if !visit(&location, raw, t, step_m) {
                     return;
+                }
+            } else if location.radius <= 1.0 {
+                // An empty cell: if its whole block is empty, cross the block (only
+                // then are the cell's coordinates worth their divisions).
+                let cell = [base % nx, (base / nx) % ny, base / (nx * ny)];
+                if !self.blocks.contains_cell(cell) {
+                    let exit_m = self.block_exit_m(origin, direction, cell);
+                    t += ((exit_m - t) / unit_m).ceil().max(1.0) * unit_m;
+                    continue;
                 }
             }
             t += step_m;

@@ -227,12 +227,17 @@ pub fn train(
                 }
             });
             // Every gradient first, from the field as it was (the smoothness term reads
-            // neighbours), then the updates.
+            // neighbours), then the updates. Where the rays touched much of the lattice
+            // (a foggy early field), scanning it beats sorting the shards' lists.
             let (tv_weight, shards_ref, cells) = (params.tv_weight, &shards, &current.grid.cells);
-            let gradients: Vec<(u32, [f32; 4])> = optimise::touched(&shards)
-                .par_iter()
-                .filter_map(|&i| merged_gradient(shards_ref, i as usize, cells, &lattice, tv_weight).map(|g| (i, g)))
-                .collect();
+            let gradient_of =
+                |i: u32| merged_gradient(shards_ref, i as usize, cells, &lattice, tv_weight).map(|g| (i, g));
+            let listed: usize = shards.iter().map(|s| s.touched().len()).sum();
+            let gradients: Vec<(u32, [f32; 4])> = if listed * 4 > lattice.len() {
+                (0..lattice.len() as u32).into_par_iter().filter_map(gradient_of).collect()
+            } else {
+                optimise::touched(&shards).into_par_iter().filter_map(gradient_of).collect()
+            };
             adam.step_sparse(&mut current.grid.cells, &gradients);
             let mut background = vec![[0f32; 3]; bins];
             let mut exposures = vec![[0f32; 6]; training.len()];
