@@ -337,6 +337,25 @@ async fn through_20_percent_packet_loss_each_way_every_capture_is_stored_once() 
     assert_every_capture_once(&plan, &dataset_dir);
 }
 
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_mission_start_the_vehicle_keeps_denying_ends_the_sortie_on_the_ground_with_the_reason() {
+    let plan = tower_plan();
+    let out = tempfile::tempdir().unwrap();
+    let mut config = SimConfig { time_scale: 5.0, ..SimConfig::default() };
+    config.command_faults.denied = vec![mavlink::dialects::ardupilotmega::MavCmd::MAV_CMD_MISSION_START as u16];
+    let sim = spawn_sim(&plan, config).await;
+    let vehicle = connect(&sim).await;
+    let summary =
+        tokio::time::timeout(Duration::from_secs(120), fly(vehicle, fly_config(plan.clone(), out.path()), None))
+            .await
+            .expect("a denied start must end the sortie, not leave the agent waiting")
+            .unwrap();
+    let Phase::Failed { reason } = &summary.phase else { panic!("{:?}", summary.phase) };
+    assert!(reason.contains("mission start") && reason.contains("3 attempts"), "{reason}");
+    assert_eq!(summary.stored, 0);
+    sim.shutdown().await;
+}
+
 /// Steps the machine; a re-shoot it asks for is answered as done at once (a
 /// replay follows the recorded flight, whatever the machine decides).
 fn step(state: &mut FlightState, event: Event, now_s: f64, log: &mut Vec<Action>) {

@@ -363,7 +363,11 @@ impl FlightState {
                 self.phase = Phase::Surveying;
                 actions.push(report("mission_started", format!("sortie {} started", self.plan.sortie)));
             }
-            Event::Refused(reason) if !self.phase.airborne() && !self.phase.is_final() => {
+            // A refused start leaves the vehicle on the ground (the
+            // supervisor counts a start the vehicle took as started).
+            Event::Refused(reason)
+                if (!self.phase.airborne() || self.phase == Phase::Starting) && !self.phase.is_final() =>
+            {
                 actions.push(report("refused", format!("{}: {reason}", self.phase.name())));
                 self.phase = Phase::Failed { reason };
                 actions.push(Action::Finish);
@@ -650,6 +654,18 @@ mod tests {
         let (mut s, _) = FlightState::new(plan(), BTreeSet::new());
         let actions = s.step(Event::Refused("battery 40 %, plan needs 60 %".into()), 0.0);
         assert!(matches!(s.phase, Phase::Failed { .. }));
+        assert!(has(&actions, &Action::Finish));
+    }
+
+    #[test]
+    fn a_refused_mission_start_ends_the_flight_on_the_ground() {
+        let (mut s, _) = FlightState::new(plan(), BTreeSet::new());
+        for event in [Event::PreflightPassed, Event::Uploaded, Event::Armed] {
+            s.step(event, 0.0);
+        }
+        assert_eq!(s.phase, Phase::Starting);
+        let actions = s.step(Event::Refused("mission start: DENIED".into()), 1.0);
+        assert!(matches!(&s.phase, Phase::Failed { reason } if reason.contains("DENIED")), "{:?}", s.phase);
         assert!(has(&actions, &Action::Finish));
     }
 

@@ -927,7 +927,7 @@ async fn run_job(context: &JobContext, action: Action) -> Vec<Event> {
                 }
             }
         }
-        Action::StartMission => match vehicle.start_mission(mission.items.len() as u16).await {
+        Action::StartMission => match start_mission(vehicle, mission.items.len() as u16).await {
             Ok(()) => vec![Event::MissionStarted],
             Err(e) => refused("mission start", &e),
         },
@@ -965,6 +965,50 @@ async fn run_job(context: &JobContext, action: Action) -> Vec<Event> {
             vec![Event::ReshootDone { capture_index }]
         }
         Action::Report { .. } | Action::Acknowledge { .. } | Action::Finish => Vec::new(),
+    }
+}
+
+/// Starts attempts before a refused mission start is final.
+const START_ATTEMPTS: usize = 3;
+
+/// Starts the uploaded mission of `total` items, from the ground.
+///
+/// An autopilot disarms a vehicle left armed on the ground (PX4's
+/// COM_DISARM_PRFLT, 10 s by default): on a lossy link the readiness wait
+/// and the retried commands can outlast it, and the start is then denied.
+/// The vehicle is still on the ground, so it is armed again and the start
+/// retried, up to [`START_ATTEMPTS`] times. A start whose acknowledgement
+/// was lost but which the vehicle took (armed, in mission mode) counts as
+/// started. Anything else is refused: the vehicle never left the ground.
+async fn start_mission(vehicle: &Vehicle, total: u16) -> Result<(), String> {
+    let started = |hb: Option<&crate::link::heartbeat::AutopilotState>| {
+        hb.is_some_and(|h| h.armed && h.mode == crate::link::modes::FlightMode::Mission)
+    };
+    let mut attempt = 1;
+    loop {
+        let error = match vehicle.start_mission(total).await {
+            Ok(()) => return Ok(()),
+            Err(e) => e.to_string(),
+        };
+        // The heartbeat that shows the outcome may be a second away.
+        if vehicle.wait_until("the mission to start", Duration::from_millis(1500), |_, hb| started(hb)).await.is_ok() {
+            tracing::info!("mission start not acknowledged ({error}), but the vehicle is flying it");
+            return Ok(());
+        }
+        if attempt == START_ATTEMPTS {
+            return Err(format!("{error} ({attempt} attempts)"));
+        }
+        attempt += 1;
+        if vehicle.heartbeat().is_some_and(|h| !h.armed) {
+            tracing::warn!("mission start failed ({error}) and the vehicle disarmed on the ground; arming again");
+            vehicle.arm(false).await.map_err(|e| format!("{error}; arming again: {e}"))?;
+            vehicle
+                .wait_armed(true, Duration::from_secs(5))
+                .await
+                .map_err(|e| format!("{error}; arming again: {e}"))?;
+        } else {
+            tracing::warn!("mission start failed ({error}); trying again");
+        }
     }
 }
 
