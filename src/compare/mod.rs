@@ -52,7 +52,6 @@ pub use distance::{LocalPlane, PointDistance};
 pub use metrics::{DefectMetrics, Metrics, PointMetrics};
 pub use threshold::{Threshold, ThresholdMethod, ThresholdParams};
 
-use crate::cloud::grid::NeighbourGrid;
 use crate::cloud::{CloudError, PointCloud, SpatialIndex};
 
 /// Which of the two clouds.
@@ -295,18 +294,8 @@ pub fn compare(
         threshold::sample_indices(ref_pos.len(), threshold::SAMPLE_POINTS).map(|i| ref_pos[i]).collect();
     let sample_cur: Vec<Point3<f64>> =
         threshold::sample_indices(cur_pos.len(), threshold::SAMPLE_POINTS).map(|i| cur_pos[i]).collect();
-    // Neighbour grids in front of the trees for the plane fits' k-nearest
-    // queries (a fast path only: the results are the tree's).
-    let grid_of = |positions: &[Point3<f64>], index: &SpatialIndex| {
-        distance::grid_cell_m(positions, index, k).and_then(|cell| NeighbourGrid::new(positions, cell).ok())
-    };
-    let (ref_grid, cur_grid) = rayon::join(|| grid_of(ref_pos, &ref_index), || grid_of(cur_pos, &cur_index));
-    let reference_side =
-        distance::Other { positions: ref_pos, normals: ref_normals, index: &ref_index, grid: ref_grid.as_ref() };
-    let current_side =
-        distance::Other { positions: cur_pos, normals: cur_normals, index: &cur_index, grid: cur_grid.as_ref() };
-    let pre_ref = distance::measure_all(&sample_ref, &current_side, k, diagonal_m);
-    let pre_cur = distance::measure_all(&sample_cur, &reference_side, k, diagonal_m);
+    let pre_ref = distance::measure_all(&sample_ref, cur_pos, cur_normals, &cur_index, k, diagonal_m);
+    let pre_cur = distance::measure_all(&sample_cur, ref_pos, ref_normals, &ref_index, k, diagonal_m);
     let sigma0 = noise_sigma_m(&pre_ref, &pre_cur);
     let mut cap_m = params.threshold.resolve(sigma0, spacing_m).search_cap_m;
 
@@ -315,8 +304,8 @@ pub fn compare(
     let mut attempt = 0;
     let (ref_d, cur_d, threshold) = loop {
         let (ref_d, cur_d) = rayon::join(
-            || distance::measure_all(ref_pos, &current_side, k, cap_m),
-            || distance::measure_all(cur_pos, &reference_side, k, cap_m),
+            || distance::measure_all(ref_pos, cur_pos, cur_normals, &cur_index, k, cap_m),
+            || distance::measure_all(cur_pos, ref_pos, ref_normals, &ref_index, k, cap_m),
         );
         let sigma = noise_sigma_m(&ref_d, &cur_d);
         let mut t = params.threshold.resolve(sigma, spacing_m);
