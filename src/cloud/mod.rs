@@ -11,7 +11,9 @@
 //!   ([`ply::write`]).
 //! * Processing: [`voxel::downsample`], [`normals::estimate`],
 //!   [`filter::remove_statistical_outliers`], [`filter::crop`], and the
-//!   [`SpatialIndex`] (a static k-d tree with parallel batch queries).
+//!   [`SpatialIndex`] (a static k-d tree with parallel batch queries) and
+//!   the [`grid::NeighbourGrid`] in front of it for neighbourhood-sized
+//!   k-nearest queries.
 //!
 //! Does not own: registration (`registration`), comparison (`compare`) or
 //! colouring for reports (`report`).
@@ -21,6 +23,7 @@
 //! bytes that are actually there before anything is reserved.
 
 pub mod filter;
+pub mod grid;
 pub mod index;
 pub mod las;
 mod lzf;

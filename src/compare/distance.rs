@@ -25,7 +25,8 @@
 use nalgebra::{Point3, Vector3};
 use rayon::prelude::*;
 
-use crate::cloud::SpatialIndex;
+use crate::cloud::grid::NeighbourGrid;
+use crate::cloud::{Neighbour, SpatialIndex};
 
 /// Queries per rayon task.
 const GRAIN: usize = 512;
@@ -73,27 +74,68 @@ impl PointDistance {
     }
 }
 
-/// Measures every query against the other cloud (`other_positions`, indexed
-/// by `other_index`), in parallel, in query order. `k` ≥ 3 neighbours fit
-/// each plane; nothing farther than `cap_m` is searched for the nearest.
-pub fn measure_all(
-    queries: &[Point3<f64>],
-    other_positions: &[Point3<f64>],
-    other_normals: Option<&[Vector3<f64>]>,
-    other_index: &SpatialIndex,
-    k: usize,
-    cap_m: f64,
-) -> Vec<PointDistance> {
+/// The other cloud as the measurements search it.
+#[derive(Debug, Clone, Copy)]
+pub struct Other<'a> {
+    /// Its positions.
+    pub positions: &'a [Point3<f64>],
+    /// Its normals, when it has them (they orient the local planes).
+    pub normals: Option<&'a [Vector3<f64>]>,
+    /// Its k-d tree.
+    pub index: &'a SpatialIndex,
+    /// Its neighbour grid, which answers most k-nearest queries faster than
+    /// the tree (and exactly the same); `None`: the tree answers all.
+    pub grid: Option<&'a NeighbourGrid>,
+}
+
+impl Other<'_> {
+    fn k_nearest(&self, query: &Point3<f64>, k: usize) -> Vec<Neighbour> {
+        self.grid.and_then(|g| g.k_nearest(query, k)).unwrap_or_else(|| self.index.k_nearest(query, k))
+    }
+}
+
+/// A grid pays while its blocks hold at most this many points per
+/// neighbour asked for, on average.
+const GRID_MAX_BLOCK_PER_K: f64 = 12.0;
+
+/// A [`NeighbourGrid`] for the k-nearest queries of the plane fits on a
+/// cloud, or `None` where the tree alone is faster (and for a cloud of k
+/// points or fewer).
+///
+/// The cell is the 90th percentile of the distance to the k-th neighbour
+/// over a sample of the points, so that about nine queries in ten end in
+/// the grid. A grid query scans every point of its 3 × 3 × 3 block, so the
+/// grid pays only where the density is even enough that the blocks stay
+/// small: measured (k = 12, two cores), a mean block of 50 points (the
+/// Brighton survey cloud) made the comparison 1.8× faster than with the
+/// tree alone, 128 (the synthetic 1M lattice) 12 % faster, and 180–240
+/// (the demo's multi-view-stereo clouds, dense where surfaces are seen
+/// often) 10–15 % slower; hence the limit of [`GRID_MAX_BLOCK_PER_K`] · k.
+pub fn neighbour_grid(positions: &[Point3<f64>], index: &SpatialIndex, k: usize) -> Option<NeighbourGrid> {
+    if positions.len() <= k {
+        return None;
+    }
+    let sample: Vec<usize> = crate::compare::threshold::sample_indices(positions.len(), 2048).collect();
+    let mut radii: Vec<f64> =
+        sample.iter().filter_map(|&i| index.k_nearest(&positions[i], k).last().map(|n| n.distance_m())).collect();
+    let at = (radii.len() * 9 / 10).min(radii.len().checked_sub(1)?);
+    let (_, cell, _) = radii.select_nth_unstable_by(at, f64::total_cmp);
+    let grid = NeighbourGrid::new(positions, (*cell > 0.0).then_some(*cell)?).ok()?;
+    let mean_block = sample.iter().map(|&i| grid.block_len(&positions[i])).sum::<usize>() as f64 / sample.len() as f64;
+    (mean_block <= GRID_MAX_BLOCK_PER_K * k as f64).then_some(grid)
+}
+
+/// Measures every query against the other cloud, in parallel, in query
+/// order. `k` ≥ 3 neighbours fit each plane; nothing farther than `cap_m`
+/// is searched for the nearest.
+pub fn measure_all(queries: &[Point3<f64>], other: &Other, k: usize, cap_m: f64) -> Vec<PointDistance> {
     // Queries run in Morton (Z-curve) order so that consecutive queries
     // walk the same branches of the tree and stay in cache: on shuffled
     // input this is several times faster at 1M points. Results go back to
     // query order.
     let order = morton_order(queries);
-    let measured: Vec<PointDistance> = order
-        .par_iter()
-        .with_min_len(GRAIN)
-        .map(|&i| measure(&queries[i as usize], other_positions, other_normals, other_index, k, cap_m))
-        .collect();
+    let measured: Vec<PointDistance> =
+        order.par_iter().with_min_len(GRAIN).map(|&i| measure(&queries[i as usize], other, k, cap_m)).collect();
     let mut out = vec![PointDistance { nearest: None, plane: None }; queries.len()];
     for (&i, d) in order.iter().zip(measured) {
         out[i as usize] = d;
@@ -132,15 +174,9 @@ pub fn morton_order(points: &[Point3<f64>]) -> Vec<u32> {
 }
 
 /// Measures one query (see [`measure_all`]).
-pub fn measure(
-    q: &Point3<f64>,
-    other_positions: &[Point3<f64>],
-    other_normals: Option<&[Vector3<f64>]>,
-    other_index: &SpatialIndex,
-    k: usize,
-    cap_m: f64,
-) -> PointDistance {
-    let Some(nearest) = other_index.nearest_within(q, cap_m) else {
+pub fn measure(q: &Point3<f64>, other: &Other, k: usize, cap_m: f64) -> PointDistance {
+    let other_positions = other.positions;
+    let Some(nearest) = other.index.nearest_within(q, cap_m) else {
         return PointDistance { nearest: None, plane: None };
     };
     // Two fits. From a query offset by h the k nearest points of a surface
@@ -153,13 +189,13 @@ pub fn measure(
     // it), and fit the plane that is used to the k neighbours of p₀. Both
     // centres are on the surface, so both queries stay cheap.
     let foot = &other_positions[nearest.index];
-    let first = other_index.k_nearest(foot, k);
+    let first = other.k_nearest(foot, k);
     let plane = fit_plane(first.iter().map(|n| &other_positions[n.index])).and_then(|(c0, n0, _)| {
         let projected = q - n0 * n0.dot(&(q - c0));
-        let neighbours = other_index.k_nearest(&projected, k);
+        let neighbours = other.k_nearest(&projected, k);
         let radius_m = neighbours.last().map_or(0.0, |n| n.distance_m());
         fit_plane(neighbours.iter().map(|n| &other_positions[n.index])).map(|(centroid, normal, rms)| {
-            let normal = orient(normal, other_normals.map(|ns| neighbours.iter().map(|n| &ns[n.index])));
+            let normal = orient(normal, other.normals.map(|ns| neighbours.iter().map(|n| &ns[n.index])));
             LocalPlane { signed_distance_m: normal.dot(&(q - centroid)), roughness_m: rms, radius_m }
         })
     });
@@ -196,6 +232,37 @@ fn orient<'a>(normal: Vector3<f64>, hint: Option<impl Iterator<Item = &'a Vector
 mod tests {
     use super::*;
 
+    fn tree_only<'a>(
+        positions: &'a [Point3<f64>],
+        normals: Option<&'a [Vector3<f64>]>,
+        index: &'a SpatialIndex,
+    ) -> Other<'a> {
+        Other { positions, normals, index, grid: None }
+    }
+
+    #[test]
+    fn the_grid_changes_no_measurement() {
+        let mut rng = crate::rng::SplitMix64::new(9);
+        let surface: Vec<Point3<f64>> = (0..20_000)
+            .map(|_| {
+                let (x, y) = (rng.uniform(), rng.uniform());
+                Point3::new(x, y, 0.05 * (6.0 * x).sin() + 0.002 * rng.gaussian())
+            })
+            .collect();
+        let index = SpatialIndex::new(&surface).unwrap();
+        let grid = neighbour_grid(&surface, &index, 12).expect("an even surface gets a grid");
+        let queries: Vec<Point3<f64>> =
+            (0..3_000).map(|_| Point3::new(rng.uniform(), rng.uniform(), 0.05 * rng.gaussian())).collect();
+        let tree = measure_all(&queries, &tree_only(&surface, None, &index), 12, 0.2);
+        let fast = measure_all(&queries, &Other { grid: Some(&grid), ..tree_only(&surface, None, &index) }, 12, 0.2);
+        for (a, b) in tree.iter().zip(&fast) {
+            let (pa, pb) = (a.plane.unwrap(), b.plane.unwrap());
+            assert_eq!(a.nearest, b.nearest);
+            assert!((pa.signed_distance_m - pb.signed_distance_m).abs() < 1e-12, "{pa:?} {pb:?}");
+            assert!((pa.roughness_m - pb.roughness_m).abs() < 1e-12 && pa.radius_m == pb.radius_m);
+        }
+    }
+
     fn grid(n: usize, pitch_m: f64, z: f64) -> Vec<Point3<f64>> {
         (0..n * n).map(|i| Point3::new((i % n) as f64 * pitch_m, (i / n) as f64 * pitch_m, z)).collect()
     }
@@ -205,7 +272,7 @@ mod tests {
         let plane = grid(50, 0.01, 0.0);
         let index = SpatialIndex::new(&plane).unwrap();
         let q = Point3::new(0.253, 0.247, 0.03);
-        let d = measure(&q, &plane, None, &index, 12, 0.5);
+        let d = measure(&q, &tree_only(&plane, None, &index), 12, 0.5);
         let p = d.plane.unwrap();
         assert!((p.signed_distance_m - 0.03).abs() < 1e-9, "{p:?}");
         assert!(p.roughness_m < 1e-9);
@@ -218,7 +285,7 @@ mod tests {
     fn nothing_within_the_cap_gives_no_neighbour_and_no_plane() {
         let plane = grid(20, 0.01, 0.0);
         let index = SpatialIndex::new(&plane).unwrap();
-        let d = measure(&Point3::new(0.1, 0.1, 1.0), &plane, None, &index, 12, 0.2);
+        let d = measure(&Point3::new(0.1, 0.1, 1.0), &tree_only(&plane, None, &index), 12, 0.2);
         assert_eq!(d, PointDistance { nearest: None, plane: None });
         assert_eq!(d.nearest_m(0.2), 0.2);
     }
@@ -229,7 +296,7 @@ mod tests {
         let index = SpatialIndex::new(&plane).unwrap();
         let down = vec![-Vector3::z(); plane.len()];
         let q = Point3::new(0.1, 0.1, 0.02);
-        let d = measure(&q, &plane, Some(&down), &index, 8, 0.5);
+        let d = measure(&q, &tree_only(&plane, Some(&down), &index), 8, 0.5);
         assert!((d.plane.unwrap().signed_distance_m + 0.02).abs() < 1e-9);
     }
 

@@ -294,8 +294,18 @@ pub fn compare(
         threshold::sample_indices(ref_pos.len(), threshold::SAMPLE_POINTS).map(|i| ref_pos[i]).collect();
     let sample_cur: Vec<Point3<f64>> =
         threshold::sample_indices(cur_pos.len(), threshold::SAMPLE_POINTS).map(|i| cur_pos[i]).collect();
-    let pre_ref = distance::measure_all(&sample_ref, cur_pos, cur_normals, &cur_index, k, diagonal_m);
-    let pre_cur = distance::measure_all(&sample_cur, ref_pos, ref_normals, &ref_index, k, diagonal_m);
+    // Neighbour grids in front of the trees for the plane fits' k-nearest
+    // queries where they pay (a fast path only: the results are the tree's).
+    let (ref_grid, cur_grid) = rayon::join(
+        || distance::neighbour_grid(ref_pos, &ref_index, k),
+        || distance::neighbour_grid(cur_pos, &cur_index, k),
+    );
+    let reference_side =
+        distance::Other { positions: ref_pos, normals: ref_normals, index: &ref_index, grid: ref_grid.as_ref() };
+    let current_side =
+        distance::Other { positions: cur_pos, normals: cur_normals, index: &cur_index, grid: cur_grid.as_ref() };
+    let pre_ref = distance::measure_all(&sample_ref, &current_side, k, diagonal_m);
+    let pre_cur = distance::measure_all(&sample_cur, &reference_side, k, diagonal_m);
     let sigma0 = noise_sigma_m(&pre_ref, &pre_cur);
     let mut cap_m = params.threshold.resolve(sigma0, spacing_m).search_cap_m;
 
@@ -304,8 +314,8 @@ pub fn compare(
     let mut attempt = 0;
     let (ref_d, cur_d, threshold) = loop {
         let (ref_d, cur_d) = rayon::join(
-            || distance::measure_all(ref_pos, cur_pos, cur_normals, &cur_index, k, cap_m),
-            || distance::measure_all(cur_pos, ref_pos, ref_normals, &ref_index, k, cap_m),
+            || distance::measure_all(ref_pos, &current_side, k, cap_m),
+            || distance::measure_all(cur_pos, &reference_side, k, cap_m),
         );
         let sigma = noise_sigma_m(&ref_d, &cur_d);
         let mut t = params.threshold.resolve(sigma, spacing_m);
