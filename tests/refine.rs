@@ -188,3 +188,27 @@ fn the_refine_command_writes_a_refined_copy_and_leaves_the_capture_untouched() {
     assert!(stderr.contains("transforms.json"), "{stderr}");
     assert_eq!(std::fs::read_dir(&empty).unwrap().count(), 0);
 }
+
+#[test]
+fn reconstruct_with_refine_first_refines_the_capture_in_place_with_the_given_priors_then_writes_the_cloud() {
+    let dir = tempfile::tempdir().unwrap();
+    let capture = dir.path().join("capture");
+    degraded_capture(48, 320, 240, &capture, 0.2, 0.5);
+    let original = std::fs::read_to_string(capture.join("transforms.json")).unwrap();
+    let cloud = dir.path().join("cloud.ply");
+    let output = std::process::Command::new(env!("CARGO_BIN_EXE_twinspect"))
+        .args(["--quiet", "reconstruct"])
+        .arg(&capture)
+        .arg("--out")
+        .arg(&cloud)
+        .args(["--preset", "fast", "--refine", "--prior-horizontal-m", "0.2", "--prior-vertical-m", "0.2"])
+        .args(["--prior-attitude-deg", "0.5"])
+        .output()
+        .unwrap();
+    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    assert_eq!(std::fs::read_to_string(capture.join("transforms.prior.json")).unwrap(), original);
+    let report: Value = serde_json::from_str(&std::fs::read_to_string(capture.join("refine.json")).unwrap()).unwrap();
+    assert_eq!(report["prior_sigma"]["horizontal_m"], 0.2, "{report}");
+    assert_ne!(std::fs::read_to_string(capture.join("transforms.json")).unwrap(), original);
+    assert!(twinspect::cloud::read(&cloud).unwrap().len() > 1000);
+}

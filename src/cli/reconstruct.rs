@@ -1,5 +1,5 @@
 //! `twinspect reconstruct CAPTURE_DIR --out CLOUD.ply [--backend mvs|field|hybrid|nerfstudio]
-//! [--preset fast|standard|high] [--spec SPEC.toml | --bounds …] [--refine]
+//! [--preset fast|standard|high] [--spec SPEC.toml | --bounds …] [--refine [--prior-horizontal-m M …]]
 //! [--field-dir DIR] [--nerfstudio-dir DIR | --ns-transforms FILE --ns-export FILE]`.
 
 use std::path::PathBuf;
@@ -50,9 +50,11 @@ pub struct ReconstructArgs {
     /// The volume's corners: min_x,min_y,min_z,max_x,max_y,max_z metres in the capture's frame.
     #[arg(long, value_parser = parse_bounds, allow_hyphen_values = true)]
     bounds: Option<bounds::Bounds>,
-    /// First refine the poses from the images (`twinspect refine` in place, default priors).
+    /// First refine the poses from the images (`twinspect refine` in place, with the --prior-* uncertainties).
     #[arg(long)]
     refine: bool,
+    #[command(flatten)]
+    prior: super::refine::PriorArgs,
     /// The field and hybrid backends' training steps in all (the preset's stages scaled to sum to it):
     /// fewer for a quick preview, more for detail.
     #[arg(long, value_parser = clap::value_parser!(u32).range(10..))]
@@ -155,17 +157,8 @@ pub fn run(args: &ReconstructArgs) -> anyhow::Result<()> {
     let options = ReconstructOptions::new(args.preset, bounds);
     let progress = Bar::with_ctrl_c();
     if args.refine {
-        let refinement = crate::refine::refine(&args.capture_dir, &crate::refine::RefineOptions::default(), &progress);
-        let written = refinement.map_err(anyhow::Error::from).and_then(|r| {
-            crate::refine::output::write(&r, None)?;
-            Ok(r)
-        });
-        let refinement = written.inspect_err(|_| progress.bar.finish_and_clear())?;
-        tracing::info!(
-            "refined: reprojection median {:.2} px → {:.2} px",
-            refinement.before.median_px,
-            refinement.after.median_px
-        );
+        let summary = super::refine::refine_in_place(&args.capture_dir, &args.prior, &progress)?;
+        tracing::info!("{summary}");
     }
     let (result, field_summary) = match args.backend {
         Backend::Mvs => {

@@ -3,19 +3,15 @@
 //! [--neighbours N]`: bundle adjustment of the capture's poses with the
 //! telemetry as priors.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use super::reconstruct::Bar;
-use crate::refine::{self, RefineOptions, output};
+use crate::refine::{self, RefineOptions, bundle::PriorSigma, output};
 
-/// `twinspect refine`.
-#[derive(Debug, clap::Args)]
-pub struct RefineArgs {
-    /// Folder with transforms.json and its images (ours or any nerfstudio-style capture).
-    capture_dir: PathBuf,
-    /// Write the refined dataset here (a new or empty folder; the images are copied) instead of in place.
-    #[arg(long)]
-    out: Option<PathBuf>,
+/// The telemetry's uncertainty, one σ, as `refine` and `reconstruct
+/// --refine` take it.
+#[derive(Debug, Clone, clap::Args)]
+pub struct PriorArgs {
     /// Horizontal position uncertainty of the telemetry, metres (one σ: RTK ≈ 0.02, plain GNSS ≈ 1–2).
     #[arg(long, default_value_t = 1.0, value_parser = positive)]
     prior_horizontal_m: f64,
@@ -25,6 +21,29 @@ pub struct RefineArgs {
     /// Camera attitude uncertainty (vehicle attitude and gimbal), degrees (one σ).
     #[arg(long, default_value_t = 2.0, value_parser = positive)]
     prior_attitude_deg: f64,
+}
+
+impl PriorArgs {
+    /// The bundle adjustment's prior.
+    pub fn sigma(&self) -> PriorSigma {
+        PriorSigma {
+            horizontal_m: self.prior_horizontal_m,
+            vertical_m: self.prior_vertical_m,
+            attitude_deg: self.prior_attitude_deg,
+        }
+    }
+}
+
+/// `twinspect refine`.
+#[derive(Debug, clap::Args)]
+pub struct RefineArgs {
+    /// Folder with transforms.json and its images (ours or any nerfstudio-style capture).
+    capture_dir: PathBuf,
+    /// Write the refined dataset here (a new or empty folder; the images are copied) instead of in place.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    #[command(flatten)]
+    prior: PriorArgs,
     /// Keypoints per frame.
     #[arg(long, default_value_t = 2000)]
     max_keypoints: usize,
@@ -42,10 +61,7 @@ fn positive(text: &str) -> Result<f64, String> {
 
 /// Runs `twinspect refine`.
 pub fn run(args: &RefineArgs) -> anyhow::Result<()> {
-    let mut options = RefineOptions::default();
-    options.prior.horizontal_m = args.prior_horizontal_m;
-    options.prior.vertical_m = args.prior_vertical_m;
-    options.prior.attitude_deg = args.prior_attitude_deg;
+    let mut options = RefineOptions { prior: args.prior.sigma(), ..RefineOptions::default() };
     options.features.max_keypoints = args.max_keypoints;
     options.matching.neighbours = args.neighbours;
     let progress = Bar::with_ctrl_c();
@@ -73,4 +89,24 @@ pub fn run(args: &RefineArgs) -> anyhow::Result<()> {
         refinement.after.p95_px,
     );
     Ok(())
+}
+
+/// Refines the capture in `dir` in place (its telemetry poses kept as
+/// transforms.prior.json) with the default matching and `prior`; returns
+/// a one-line summary. On an error the progress bar is finished; on
+/// success it is left to the caller's next stage.
+pub(super) fn refine_in_place(dir: &Path, prior: &PriorArgs, progress: &Bar) -> anyhow::Result<String> {
+    let options = RefineOptions { prior: prior.sigma(), ..RefineOptions::default() };
+    let outcome = refine::refine(dir, &options, progress)
+        .map_err(anyhow::Error::from)
+        .and_then(|r| Ok((output::write(&r, None)?, r)));
+    let (written, refinement) = outcome.inspect_err(|_| progress.bar.finish_and_clear())?;
+    Ok(format!(
+        "refined {}: {} frames kept, {} rejected; reprojection median {:.2} px → {:.2} px",
+        written.dir.display(),
+        written.frames_kept,
+        written.frames_rejected,
+        refinement.before.median_px,
+        refinement.after.median_px,
+    ))
 }
