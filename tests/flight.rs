@@ -311,8 +311,17 @@ async fn an_agent_killed_mid_flight_and_restarted_with_resume_loses_and_repeats_
     // The vehicle flies on without its agent for a while.
     tokio::time::sleep(Duration::from_secs(3)).await;
     let mut second = args(true);
-    let status = tokio::task::spawn_blocking(move || second.status().unwrap()).await.unwrap();
-    assert_eq!(status.code(), Some(0), "the resumed agent did not complete the coverage");
+    second.stdout(std::process::Stdio::piped()).stderr(std::process::Stdio::piped());
+    let output = tokio::task::spawn_blocking(move || second.output().unwrap()).await.unwrap();
+    // Its summary line (phase, captures stored, re-shot, given up) and
+    // errors say why, should it fail.
+    assert_eq!(
+        output.status.code(),
+        Some(0),
+        "the resumed agent did not complete the coverage: {}{}",
+        String::from_utf8_lossy(&output.stdout),
+        String::from_utf8_lossy(&output.stderr)
+    );
     assert!(killed_at >= 40 && killed_at < plan.captures.len(), "{killed_at}");
     assert_every_capture_once(&plan, &dataset_dir);
     sim.shutdown().await;
