@@ -7,8 +7,15 @@
 //! files on the companion's clock; the link's time sync maps that onto the
 //! vehicle's before it reaches this module.)
 //!
-//! Position is interpolated linearly in local ENU (at 50 Hz and inspection
-//! speeds the chord error is far below a millimetre), attitude by slerp.
+//! Position is a local quadratic fit in local ENU over the samples within
+//! [`SMOOTHING_HALF_WINDOW_MS`] either side of the instant, evaluated at
+//! the instant: an estimator's output carries white noise of a centimetre
+//! or so (and GLOBAL_POSITION_INT quantises latitude to 1.1 cm), and a
+//! symmetric fit over ~25 samples at 50 Hz averages it to a third while
+//! following any constant acceleration exactly. The window shrinks to stay
+//! symmetric near the newest sample or a gap, and with too few samples the
+//! position is interpolated linearly between its two neighbours. Attitude
+//! is slerped between its neighbours (its noise is far below what matters).
 //! The camera hangs on a stabilised gimbal, as in PX4's gimbal manager: its
 //! heading is the vehicle's plus the gimbal's yaw relative to the vehicle,
 //! its pitch is the gimbal's (absolute) and it has no roll; the mount offset
@@ -25,6 +32,15 @@ use crate::geo::{Geodetic, LocalFrame, world_from_camera_rotation};
 /// How much history is kept, vehicle milliseconds: a report re-requested
 /// through a lossy link can arrive a minute after its exposure.
 pub const HISTORY_MS: f64 = 120_000.0;
+
+/// Half the span of the position fit, vehicle milliseconds. Inspection
+/// shots are taken in steady flight; over ±0.25 s a quadratic follows its
+/// track to well under a millimetre.
+pub const SMOOTHING_HALF_WINDOW_MS: f64 = 250.0;
+
+/// Fewer samples than this in the (symmetric) window: no fit, the two
+/// neighbours are interpolated instead.
+const MIN_FIT_SAMPLES: usize = 7;
 
 /// Why no pose could be given for an instant.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -167,6 +183,58 @@ impl<T: Copy> Stream<T> {
     }
 }
 
+impl Stream<Vector3<f64>> {
+    /// The value at `time_ms` of a least-squares quadratic through the
+    /// samples within a window symmetric about it, at most `half_window_ms`
+    /// wide on each side and never reaching past the history or across a
+    /// gap longer than `max_gap_ms`; the neighbours' interpolation when the
+    /// window holds fewer than [`MIN_FIT_SAMPLES`].
+    fn smoothed(&self, time_ms: f64, half_window_ms: f64, max_gap_ms: f64) -> Result<Vector3<f64>, SyncError> {
+        let (a, b, fraction) = self.around(time_ms, max_gap_ms)?;
+        let interpolated = a.lerp(&b, fraction);
+        let after = self.samples.partition_point(|s| s.time_ms < time_ms);
+        // How far the samples run unbroken on each side of the instant.
+        let mut before_reach_ms = 0.0;
+        let mut i = after;
+        while i > 0 && time_ms - self.samples[i - 1].time_ms <= half_window_ms {
+            if i < self.samples.len() && self.samples[i].time_ms - self.samples[i - 1].time_ms > max_gap_ms {
+                break;
+            }
+            i -= 1;
+            before_reach_ms = time_ms - self.samples[i].time_ms;
+        }
+        let mut after_reach_ms = 0.0;
+        let mut j = after;
+        while j < self.samples.len() && self.samples[j].time_ms - time_ms <= half_window_ms {
+            if j > 0 && self.samples[j].time_ms - self.samples[j - 1].time_ms > max_gap_ms {
+                break;
+            }
+            after_reach_ms = self.samples[j].time_ms - time_ms;
+            j += 1;
+        }
+        let half_ms = f64::min(before_reach_ms, after_reach_ms);
+        let window: Vec<&Sample<Vector3<f64>>> =
+            self.samples.range(i..j).filter(|s| (s.time_ms - time_ms).abs() <= half_ms).collect();
+        if window.len() < MIN_FIT_SAMPLES || half_ms <= 0.0 {
+            return Ok(interpolated);
+        }
+        // Normal equations of value = c0 + c1·τ + c2·τ², τ in half-widths;
+        // the value at the instant is c0.
+        let mut normal = nalgebra::Matrix3::<f64>::zeros();
+        let mut rhs = nalgebra::Matrix3::<f64>::zeros();
+        for s in &window {
+            let tau = (s.time_ms - time_ms) / half_ms;
+            let basis = Vector3::new(1.0, tau, tau * tau);
+            normal += basis * basis.transpose();
+            rhs += basis * s.value.transpose();
+        }
+        match normal.cholesky() {
+            Some(cholesky) => Ok(cholesky.solve(&rhs).row(0).transpose()),
+            None => Ok(interpolated),
+        }
+    }
+}
+
 /// The camera's mounting on the vehicle.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Mount {
@@ -233,9 +301,9 @@ impl PoseBuffer {
 
     /// The vehicle pose at `time_boot_ms` (vehicle clock, fractional ms).
     pub fn vehicle_at(&self, time_boot_ms: f64) -> Result<VehiclePose, SyncError> {
-        let (pa, pb, tp) = self.positions.around(time_boot_ms, self.max_gap_ms)?;
+        let position_enu_m = self.positions.smoothed(time_boot_ms, SMOOTHING_HALF_WINDOW_MS, self.max_gap_ms)?;
         let (qa, qb, tq) = self.attitudes.around(time_boot_ms, self.max_gap_ms)?;
-        Ok(VehiclePose { position_enu_m: pa.lerp(&pb, tp), ned_from_body: qa.slerp(&qb, tq) })
+        Ok(VehiclePose { position_enu_m, ned_from_body: qa.slerp(&qb, tq) })
     }
 
     /// The camera pose at exposure `time_boot_ms`. The gimbal is the latest
@@ -325,6 +393,84 @@ mod tests {
         let v = b.vehicle_at(1005.0).unwrap();
         assert!((v.position_enu_m.x - 0.015).abs() < 1e-6, "{v:?}");
         assert!((heading_deg(&v.ned_from_body) - 2.5).abs() < 1e-6);
+    }
+
+    /// An accelerating track: east 2 m/s plus 1.5 m/s², north 0.5 m/s, up 10 m.
+    fn track_enu_m(time_ms: f64) -> Vector3<f64> {
+        let t = (time_ms - 1000.0) / 1000.0;
+        Vector3::new(2.0 * t + 0.75 * t * t, 0.5 * t, 10.0)
+    }
+
+    /// Positions of `track_enu_m` every 17–23 ms, plus white Gaussian noise
+    /// of `noise_m` on each axis, and a level attitude, from 1000 to `end_ms`.
+    fn tracked(end_ms: u32, noise_m: f64) -> PoseBuffer {
+        let mut b = buffer();
+        let frame = LocalFrame::new(ORIGIN);
+        let mut rng = crate::rng::SplitMix64::new(7);
+        let mut time_ms = 1000u32;
+        while time_ms <= end_ms {
+            let e = rng.gaussian_vector(noise_m);
+            b.push_position(time_ms, &frame.geodetic_from_enu(&(track_enu_m(f64::from(time_ms)) + e)));
+            b.push_attitude(time_ms, yaw(0.0));
+            time_ms += 17 + rng.below(7) as u32;
+        }
+        b
+    }
+
+    #[test]
+    fn a_constantly_accelerating_track_is_followed_exactly_by_the_position_fit() {
+        let b = tracked(3000, 0.0);
+        for time_ms in [1300.0, 1512.5, 2000.0, 2700.25] {
+            let v = b.vehicle_at(time_ms).unwrap();
+            let error_m = (v.position_enu_m - track_enu_m(time_ms)).norm();
+            assert!(error_m < 1e-6, "at {time_ms} ms: {error_m} m");
+        }
+    }
+
+    #[test]
+    fn white_position_noise_comes_out_at_under_half_its_size() {
+        let noise_m = 0.01;
+        let b = tracked(20_000, noise_m);
+        let instants: Vec<f64> = (0..400).map(|i| 1500.0 + 45.3 * f64::from(i)).collect();
+        let squared: f64 = instants
+            .iter()
+            .map(|&t| (b.vehicle_at(t).unwrap().position_enu_m - track_enu_m(t)).norm_squared() / 3.0)
+            .sum();
+        let rms_m = (squared / instants.len() as f64).sqrt();
+        // Interpolating two noisy neighbours keeps 70–100 % of the noise; a
+        // quadratic over ~25 samples keeps about a third.
+        assert!(rms_m < 0.45 * noise_m, "rms error per axis {rms_m} m for {noise_m} m of noise");
+    }
+
+    #[test]
+    fn near_the_newest_sample_the_neighbours_are_interpolated_rather_than_a_fit_extrapolated() {
+        let b = tracked(3000, 0.0);
+        let newest_ms = b.positions.samples.back().unwrap().time_ms;
+        let before = b.positions.samples[b.positions.samples.len() - 2];
+        let time_ms = 0.5 * (before.time_ms + newest_ms);
+        let expected = before.value.lerp(&b.positions.samples.back().unwrap().value, 0.5);
+        let v = b.vehicle_at(time_ms).unwrap();
+        assert!((v.position_enu_m - expected).norm() < 1e-12, "{} vs {expected}", v.position_enu_m);
+    }
+
+    #[test]
+    fn samples_across_a_gap_do_not_enter_the_position_fit() {
+        // Gaps over 100 ms are not bridged.
+        let mut b = PoseBuffer::new(LocalFrame::new(ORIGIN), Mount { offset_frd_m: Vector3::zeros() }, 100.0);
+        let frame = LocalFrame::new(ORIGIN);
+        // A metre off before a 160 ms gap, within the fit's half-window.
+        for time_ms in (1000..=1400).step_by(20) {
+            let p = track_enu_m(f64::from(time_ms)) + Vector3::new(1.0, 0.0, 0.0);
+            b.push_position(time_ms, &frame.geodetic_from_enu(&p));
+            b.push_attitude(time_ms, yaw(0.0));
+        }
+        for time_ms in (1560..=2400).step_by(20) {
+            b.push_position(time_ms, &frame.geodetic_from_enu(&track_enu_m(f64::from(time_ms))));
+            b.push_attitude(time_ms, yaw(0.0));
+        }
+        // 60 ms of samples on the near side of the gap: a fit over 7.
+        let v = b.vehicle_at(1620.0).unwrap();
+        assert!((v.position_enu_m - track_enu_m(1620.0)).norm() < 1e-6, "{}", v.position_enu_m);
     }
 
     #[test]
