@@ -44,6 +44,10 @@ pub const JOURNAL_FILE: &str = "journal.jsonl";
 pub const IMAGES_DIR: &str = "images";
 /// nerfstudio's camera and frames file.
 pub const TRANSFORMS_FILE: &str = "transforms.json";
+/// Where the dataset's own (telemetry) poses go once `twinspect refine` has
+/// replaced transforms.json with refined ones: a dataset reopened to fly
+/// on keeps the refinement and updates the prior it was made from.
+pub const TRANSFORMS_PRIOR_FILE: &str = "transforms.prior.json";
 /// One row per frame, for spreadsheets and scripts.
 pub const POSES_FILE: &str = "poses.csv";
 /// The dataset's summary.
@@ -453,6 +457,13 @@ impl Dataset {
             journal_len: line.len() as u64,
             journal_needs_repair: false,
         };
+        if dir.join(TRANSFORMS_PRIOR_FILE).is_file() {
+            tracing::warn!(
+                "{} holds refined poses: the telemetry poses of the frames flown now go to {TRANSFORMS_PRIOR_FILE}; \
+                 run `twinspect refine` again to refine them all",
+                dir.join(TRANSFORMS_FILE).display()
+            );
+        }
         dataset.write_derived_files()?;
         Ok(dataset)
     }
@@ -655,7 +666,8 @@ impl Dataset {
     /// Rewrites transforms.json, poses.csv and manifest.json (the manifest
     /// last, so a reader that sees its counts finds the frames listed).
     fn write_derived_files(&self) -> Result<(), DatasetError> {
-        let transforms_path = self.dir.join(TRANSFORMS_FILE);
+        let refined = self.dir.join(TRANSFORMS_PRIOR_FILE).is_file();
+        let transforms_path = self.dir.join(if refined { TRANSFORMS_PRIOR_FILE } else { TRANSFORMS_FILE });
         let transforms = transforms_json(&self.header, &self.frames);
         fs_atomic::write(&transforms_path, &to_json(&transforms, &transforms_path)?)?;
         fs_atomic::write(&self.dir.join(POSES_FILE), poses_csv(&self.frames).as_bytes())?;
@@ -1396,6 +1408,27 @@ mod tests {
         drop(resumed);
         let again = Dataset::resume(&dir, None).unwrap();
         assert_eq!((again.frames().len(), again.manifest().state), (2, DatasetState::Open));
+    }
+
+    #[test]
+    fn a_refined_dataset_reopened_keeps_its_refined_transforms_and_writes_the_telemetry_to_the_prior() {
+        let fixture = Fixture::new();
+        let dir = fixture.dir("ds");
+        let mut dataset = Dataset::create(&dir, header(3)).unwrap();
+        dataset.add_frame(&fixture.source, frame(0, 0.0)).unwrap();
+        drop(dataset);
+        // What `twinspect refine` leaves: the telemetry as the prior, refined poses in transforms.json.
+        fs::copy(dir.join(TRANSFORMS_FILE), dir.join(TRANSFORMS_PRIOR_FILE)).unwrap();
+        let refined = br#"{"refined": true}"#;
+        fs::write(dir.join(TRANSFORMS_FILE), refined).unwrap();
+
+        let mut resumed = Dataset::resume(&dir, None).unwrap();
+        resumed.add_frame(&fixture.source, frame(1, 0.0)).unwrap();
+        assert_eq!(fs::read(dir.join(TRANSFORMS_FILE)).unwrap(), refined);
+        let prior = json(&dir.join(TRANSFORMS_PRIOR_FILE));
+        let listed: Vec<u64> =
+            prior["frames"].as_array().unwrap().iter().map(|f| f["capture_index"].as_u64().unwrap()).collect();
+        assert_eq!(listed, [0, 1]);
     }
 
     #[test]

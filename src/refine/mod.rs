@@ -31,8 +31,9 @@ use features::{FeatureParams, Features};
 use matching::MatchParams;
 use tracks::PairMatches;
 
-/// The prior dataset's name once a refinement has replaced transforms.json.
-pub const PRIOR_NAME: &str = "transforms.prior.json";
+/// The prior dataset's name once a refinement has replaced transforms.json
+/// (the capture dataset writes its telemetry poses there from then on).
+pub const PRIOR_NAME: &str = crate::capture::dataset::TRANSFORMS_PRIOR_FILE;
 
 /// Everything the refinement can be told.
 #[derive(Debug, Clone, Copy, PartialEq)]
