@@ -112,7 +112,7 @@ impl NeighbourGrid {
     fn key_of(&self, p: &Point3<f64>) -> Key {
         let c = (p - self.origin) / self.cell_m;
         // Saturating casts: a query far outside the cloud gets a key no
-        // cell has, and its margin (below) stays correct.
+        // cell has (and a negative margin below, answered `None`).
         [c.x.floor() as i32, c.y.floor() as i32, c.z.floor() as i32]
     }
 
@@ -135,6 +135,10 @@ impl NeighbourGrid {
                 (query[a] - low).min(high - query[a])
             })
             .fold(f64::INFINITY, f64::min);
+        // A query whose key saturated lies outside its own block.
+        if margin_m < 0.0 {
+            return None;
+        }
         let margin_sq = margin_m * margin_m;
         let mut found: Vec<Neighbour> = Vec::with_capacity(4 * k);
         for dx in -1..=1 {

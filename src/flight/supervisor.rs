@@ -968,7 +968,7 @@ async fn run_job(context: &JobContext, action: Action) -> Vec<Event> {
     }
 }
 
-/// Starts attempts before a refused mission start is final.
+/// Attempts at a mission start before its refusal is final.
 const START_ATTEMPTS: usize = 3;
 
 /// Starts the uploaded mission of `total` items, from the ground.
