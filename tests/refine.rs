@@ -212,3 +212,40 @@ fn reconstruct_with_refine_first_refines_the_capture_in_place_with_the_given_pri
     assert_ne!(std::fs::read_to_string(capture.join("transforms.json")).unwrap(), original);
     assert!(twinspect::cloud::read(&cloud).unwrap().len() > 1000);
 }
+
+#[test]
+fn a_focal_length_written_four_percent_long_is_refined_back_with_the_poses_and_written_into_the_dataset() {
+    let dir = tempfile::tempdir().unwrap();
+    let capture = dir.path().join("capture");
+    degraded_capture(48, 320, 240, &capture, 0.02, 0.1);
+    // The calibration in the file is 4 % off; the images were taken with the true one.
+    let path = capture.join("transforms.json");
+    let mut transforms: Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    let true_focal_px = transforms["fl_x"].as_f64().unwrap();
+    transforms["fl_x"] = (true_focal_px * 1.04).into();
+    transforms["fl_y"] = (transforms["fl_y"].as_f64().unwrap() * 1.04).into();
+    std::fs::write(&path, transforms.to_string()).unwrap();
+    let output = std::process::Command::new(env!("CARGO_BIN_EXE_twinspect"))
+        .args(["--quiet", "refine"])
+        .arg(&capture)
+        .args(["--prior-horizontal-m", "0.02", "--prior-vertical-m", "0.02", "--prior-attitude-deg", "0.1"])
+        .args(["--intrinsics", "focal"])
+        .output()
+        .unwrap();
+    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    let refined: Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    let written_px = refined["fl_x"].as_f64().unwrap();
+    // From 4 % off to under 0.5 % (the small frames' pixel noise and the
+    // 2 cm position priors limit how well scale and focal length separate).
+    assert!(
+        (written_px / true_focal_px - 1.0).abs() < 0.005,
+        "fl_x written {written_px} px, true {true_focal_px} px, file had {}",
+        true_focal_px * 1.04
+    );
+    assert_eq!(refined["k1"], 0.0, "focal mode leaves the distortion alone");
+    let report: Value = serde_json::from_str(&std::fs::read_to_string(capture.join("refine.json")).unwrap()).unwrap();
+    assert_eq!(report["intrinsics"]["mode"], "focal", "{}", report["intrinsics"]);
+    assert_eq!(report["intrinsics"]["written"]["fl_x"], refined["fl_x"]);
+    let median_px = report["reprojection_after"]["median_px"].as_f64().unwrap();
+    assert!(median_px < 0.5, "median reprojection {median_px} px");
+}

@@ -50,11 +50,11 @@ pub struct ReconstructArgs {
     /// The volume's corners: min_x,min_y,min_z,max_x,max_y,max_z metres in the capture's frame.
     #[arg(long, value_parser = parse_bounds, allow_hyphen_values = true)]
     bounds: Option<bounds::Bounds>,
-    /// First refine the poses from the images (`twinspect refine` in place, with the --prior-* uncertainties).
+    /// First refine the poses from the images (`twinspect refine` in place, with the --prior-* uncertainties and --intrinsics).
     #[arg(long)]
     refine: bool,
     #[command(flatten)]
-    prior: super::refine::PriorArgs,
+    adjustment: super::refine::AdjustmentArgs,
     /// The field and hybrid backends' training steps in all (the preset's stages scaled to sum to it):
     /// fewer for a quick preview, more for detail.
     #[arg(long, value_parser = clap::value_parser!(u32).range(10..))]
@@ -157,7 +157,7 @@ pub fn run(args: &ReconstructArgs) -> anyhow::Result<()> {
     let options = ReconstructOptions::new(args.preset, bounds);
     let progress = Bar::with_ctrl_c();
     if args.refine {
-        let summary = super::refine::refine_in_place(&args.capture_dir, &args.prior, &progress)?;
+        let summary = super::refine::refine_in_place(&args.capture_dir, &args.adjustment, &progress)?;
         tracing::info!("{summary}");
     }
     let (result, field_summary) = match args.backend {

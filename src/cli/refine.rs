@@ -1,17 +1,18 @@
 //! `twinspect refine CAPTURE_DIR [--out DIR] [--prior-horizontal-m M
-//! --prior-vertical-m M --prior-attitude-deg D] [--max-keypoints N]
-//! [--neighbours N]`: bundle adjustment of the capture's poses with the
-//! telemetry as priors.
+//! --prior-vertical-m M --prior-attitude-deg D] [--intrinsics
+//! fixed|focal|full] [--max-keypoints N] [--neighbours N]`: bundle
+//! adjustment of the capture's poses with the telemetry as priors.
 
 use std::path::{Path, PathBuf};
 
 use super::reconstruct::Bar;
-use crate::refine::{self, RefineOptions, bundle::PriorSigma, output};
+use crate::refine::{self, RefineOptions, bundle::PriorSigma, intrinsics::IntrinsicsMode, output};
 
-/// The telemetry's uncertainty, one σ, as `refine` and `reconstruct
-/// --refine` take it.
+/// The adjustment's settings as `refine`, `reconstruct --refine` and `fly
+/// --refine` take them: the telemetry's uncertainty (one σ) and which
+/// intrinsics are refined.
 #[derive(Debug, Clone, clap::Args)]
-pub struct PriorArgs {
+pub struct AdjustmentArgs {
     /// Horizontal position uncertainty of the telemetry, metres (one σ: RTK ≈ 0.02, plain GNSS ≈ 1–2).
     #[arg(long, default_value_t = 1.0, value_parser = positive)]
     prior_horizontal_m: f64,
@@ -21,15 +22,24 @@ pub struct PriorArgs {
     /// Camera attitude uncertainty (vehicle attitude and gimbal), degrees (one σ).
     #[arg(long, default_value_t = 2.0, value_parser = positive)]
     prior_attitude_deg: f64,
+    /// Refine the camera's intrinsics too (one camera for every frame): `focal` the focal
+    /// length, `full` also the principal point and radial distortion (k1, k2); written
+    /// into transforms.json.
+    #[arg(long, value_enum, default_value_t = IntrinsicsMode::Fixed)]
+    intrinsics: IntrinsicsMode,
 }
 
-impl PriorArgs {
-    /// The bundle adjustment's prior.
-    pub fn sigma(&self) -> PriorSigma {
-        PriorSigma {
-            horizontal_m: self.prior_horizontal_m,
-            vertical_m: self.prior_vertical_m,
-            attitude_deg: self.prior_attitude_deg,
+impl AdjustmentArgs {
+    /// The refinement's options: these settings, the defaults otherwise.
+    pub fn options(&self) -> RefineOptions {
+        RefineOptions {
+            prior: PriorSigma {
+                horizontal_m: self.prior_horizontal_m,
+                vertical_m: self.prior_vertical_m,
+                attitude_deg: self.prior_attitude_deg,
+            },
+            intrinsics: self.intrinsics,
+            ..RefineOptions::default()
         }
     }
 }
@@ -43,7 +53,7 @@ pub struct RefineArgs {
     #[arg(long)]
     out: Option<PathBuf>,
     #[command(flatten)]
-    prior: PriorArgs,
+    adjustment: AdjustmentArgs,
     /// Keypoints per frame.
     #[arg(long, default_value_t = 2000)]
     max_keypoints: usize,
@@ -61,7 +71,7 @@ fn positive(text: &str) -> Result<f64, String> {
 
 /// Runs `twinspect refine`.
 pub fn run(args: &RefineArgs) -> anyhow::Result<()> {
-    let mut options = RefineOptions { prior: args.prior.sigma(), ..RefineOptions::default() };
+    let mut options = args.adjustment.options();
     options.features.max_keypoints = args.max_keypoints;
     options.matching.neighbours = args.neighbours;
     let progress = Bar::with_ctrl_c();
@@ -92,11 +102,11 @@ pub fn run(args: &RefineArgs) -> anyhow::Result<()> {
 }
 
 /// Refines the capture in `dir` in place (its telemetry poses kept as
-/// transforms.prior.json) with the default matching and `prior`; returns
+/// transforms.prior.json) with the default matching and `adjustment`; returns
 /// a one-line summary. On an error the progress bar is finished; on
 /// success it is left to the caller's next stage.
-pub(super) fn refine_in_place(dir: &Path, prior: &PriorArgs, progress: &Bar) -> anyhow::Result<String> {
-    let options = RefineOptions { prior: prior.sigma(), ..RefineOptions::default() };
+pub(super) fn refine_in_place(dir: &Path, adjustment: &AdjustmentArgs, progress: &Bar) -> anyhow::Result<String> {
+    let options = adjustment.options();
     let outcome = refine::refine(dir, &options, progress)
         .map_err(anyhow::Error::from)
         .and_then(|r| Ok((output::write(&r, None)?, r)));

@@ -186,16 +186,19 @@ pub enum InputError {
 }
 
 /// The intrinsics keys of one frame, falling back to the file's top level.
-struct Intrinsics {
-    camera: Pinhole,
-    distortion: Distortion,
+pub(crate) struct Intrinsics {
+    /// The pinhole part, in the file's pixels.
+    pub camera: Pinhole,
+    /// The distortion.
+    pub distortion: Distortion,
 }
 
 fn number(frame: &Value, top: &Value, key: &str) -> Option<f64> {
     frame.get(key).and_then(Value::as_f64).or_else(|| top.get(key).and_then(Value::as_f64))
 }
 
-fn intrinsics_of(frame: &Value, top: &Value) -> Result<Intrinsics, String> {
+/// The intrinsics of `frame` (its own keys, else `top`'s), or what is wrong with them.
+pub(crate) fn intrinsics_of(frame: &Value, top: &Value) -> Result<Intrinsics, String> {
     let need = |key: &str| number(frame, top, key).ok_or_else(|| format!("no {key:?} (per frame or at the top level)"));
     let (w, h) = (need("w")?, need("h")?);
     if !(w >= 1.0 && h >= 1.0 && w <= 65536.0 && h <= 65536.0) {

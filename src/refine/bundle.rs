@@ -9,13 +9,17 @@
 //! 3 × 3 block is eliminated and the reduced camera system (6 unknowns per
 //! camera, dense) is solved by Cholesky. A pose is its world-from-camera
 //! rotation R and centre c; a step perturbs R on the right (R·exp(θ)) and
-//! c additively. Residuals are in pixels.
+//! c additively. Residuals are in pixels. With `--intrinsics focal|full`,
+//! the shared intrinsics correction ([`super::intrinsics`]) adds one or five
+//! unknowns at the end of the reduced system, coupled to every camera.
 
 use nalgebra::{
-    DMatrix, DVector, Isometry3, Matrix2x3, Matrix3, Matrix6, Point3, Translation3, UnitQuaternion, Vector2, Vector3,
-    Vector6,
+    DMatrix, DVector, Isometry3, Matrix2x3, Matrix3, Matrix5, Matrix5x3, Matrix6, Matrix6x5, Point3, Translation3,
+    UnitQuaternion, Vector2, Vector3, Vector5, Vector6,
 };
 use rayon::prelude::*;
+
+use super::intrinsics::{Correction, IntrinsicsMode};
 
 /// A camera's pose as the adjustment holds it.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -102,12 +106,25 @@ pub struct Problem<'a> {
     pub points: &'a mut [Point3<f64>],
     /// Observations, grouped by nothing in particular.
     pub observations: &'a [Observation],
+    /// The intrinsics correction shared by every camera (adjusted when `mode` says so).
+    pub intrinsics: &'a mut Correction,
+    /// Which of its parameters are adjusted.
+    pub mode: IntrinsicsMode,
 }
 
 /// The pixel residual of one observation under the current state.
-pub fn residual_px(pose: &Pose, focal_px: (f64, f64), point: &Point3<f64>, ray: &Vector2<f64>) -> Option<Vector2<f64>> {
+pub fn residual_px(
+    pose: &Pose,
+    focal_px: (f64, f64),
+    intrinsics: &Correction,
+    point: &Point3<f64>,
+    ray: &Vector2<f64>,
+) -> Option<Vector2<f64>> {
     let p = pose.to_camera(point);
-    (p.z > 1e-6).then(|| Vector2::new(focal_px.0 * (p.x / p.z - ray.x), focal_px.1 * (p.y / p.z - ray.y)))
+    (p.z > 1e-6).then(|| {
+        let q = intrinsics.apply(&Vector2::new(p.x / p.z, p.y / p.z));
+        Vector2::new(focal_px.0 * (q.x - ray.x), focal_px.1 * (q.y - ray.y))
+    })
 }
 
 fn huber_cost(norm: f64, delta: f64) -> f64 {
@@ -132,18 +149,21 @@ fn prior_residual(pose: &Pose, prior: &Pose, sigma: &PriorSigma) -> Vector6<f64>
     )
 }
 
-fn cost(problem: &Problem, poses: &[Pose], points: &[Point3<f64>], huber_px: f64) -> f64 {
+fn cost(problem: &Problem, poses: &[Pose], points: &[Point3<f64>], intrinsics: &Correction, huber_px: f64) -> f64 {
     let reprojection: f64 = problem
         .observations
         .par_iter()
-        .map(|o| match residual_px(&poses[o.camera], problem.focal_px[o.camera], &points[o.point], &o.ray) {
-            Some(r) => huber_cost(r.norm(), huber_px),
-            None => huber_cost(BEHIND_CAMERA_PX, huber_px),
+        .map(|o| {
+            match residual_px(&poses[o.camera], problem.focal_px[o.camera], intrinsics, &points[o.point], &o.ray) {
+                Some(r) => huber_cost(r.norm(), huber_px),
+                None => huber_cost(BEHIND_CAMERA_PX, huber_px),
+            }
         })
         .sum();
     let prior: f64 =
         poses.iter().zip(problem.priors).map(|(p, q)| 0.5 * prior_residual(p, q, &problem.sigma).norm_squared()).sum();
-    reprojection + prior
+    let intrinsics_prior: f64 = intrinsics.prior_residuals(problem.mode.unknowns()).map(|r| 0.5 * r * r).sum();
+    reprojection + prior + intrinsics_prior
 }
 
 /// Per-observation Jacobian blocks and weighted residual.
@@ -153,6 +173,8 @@ struct Linearised {
     j_camera: nalgebra::Matrix2x6<f64>,
     /// ∂r/∂X, 2 × 3.
     j_point: Matrix2x3<f64>,
+    /// ∂r/∂(s, k1, k2, δcx, δcy), 2 × 5 (the columns past the mode's unknowns unused).
+    j_intrinsics: nalgebra::Matrix2x5<f64>,
     residual: Vector2<f64>,
     weight: f64,
 }
@@ -166,8 +188,13 @@ fn linearise(problem: &Problem, o: &Observation, huber_px: f64) -> Option<Linear
     }
     let (fx, fy) = problem.focal_px[o.camera];
     let (x, y, z) = (xc.x, xc.y, xc.z);
-    let residual = Vector2::new(fx * (x / z - o.ray.x), fy * (y / z - o.ray.y));
-    let d_r_d_xc = Matrix2x3::new(fx / z, 0.0, -fx * x / (z * z), 0.0, fy / z, -fy * y / (z * z));
+    let p = Vector2::new(x / z, y / z);
+    let q = problem.intrinsics.apply(&p);
+    let residual = Vector2::new(fx * (q.x - o.ray.x), fy * (q.y - o.ray.y));
+    let focal = nalgebra::Matrix2::new(fx, 0.0, 0.0, fy);
+    let d_p_d_xc = Matrix2x3::new(1.0 / z, 0.0, -x / (z * z), 0.0, 1.0 / z, -y / (z * z));
+    let d_r_d_xc = focal * problem.intrinsics.jacobian_point(&p) * d_p_d_xc;
+    let j_intrinsics = focal * problem.intrinsics.jacobian_parameters(&p);
     let r_t = pose.world_from_camera.inverse().to_rotation_matrix().into_inner();
     let skew = xc.cross_matrix();
     let mut j_camera = nalgebra::Matrix2x6::zeros();
@@ -176,19 +203,22 @@ fn linearise(problem: &Problem, o: &Observation, huber_px: f64) -> Option<Linear
     let j_point = d_r_d_xc * r_t;
     let norm = residual.norm();
     let weight = if norm <= huber_px { 1.0 } else { huber_px / norm };
-    Some(Linearised { camera: o.camera, j_camera, j_point, residual, weight })
+    Some(Linearised { camera: o.camera, j_camera, j_point, j_intrinsics, residual, weight })
 }
 
 /// Runs Levenberg–Marquardt to convergence or the iteration limit.
 pub fn adjust(problem: &mut Problem, params: &BundleParams) -> BundleSummary {
     let n_cameras = problem.poses.len();
     let n_points = problem.points.len();
+    // The intrinsics unknowns sit after the cameras' in the reduced system.
+    let m = problem.mode.unknowns();
+    let at_k = 6 * n_cameras;
     let mut observations_of: Vec<Vec<usize>> = vec![Vec::new(); n_points];
     for (k, o) in problem.observations.iter().enumerate() {
         observations_of[o.point].push(k);
     }
     let mut lambda = 1e-3;
-    let initial_cost = cost(problem, problem.poses, problem.points, params.huber_px);
+    let initial_cost = cost(problem, problem.poses, problem.points, problem.intrinsics, params.huber_px);
     let mut current = initial_cost;
     let mut iterations = 0;
     let mut converged = false;
@@ -196,12 +226,25 @@ pub fn adjust(problem: &mut Problem, params: &BundleParams) -> BundleSummary {
         iterations += 1;
         let lin: Vec<Option<Linearised>> =
             problem.observations.par_iter().map(|o| linearise(problem, o, params.huber_px)).collect();
-        // Camera blocks and gradients.
+        // Camera blocks and gradients, and the intrinsics' (with their coupling to each camera).
         let mut u = vec![Matrix6::<f64>::zeros(); n_cameras];
         let mut g_camera = vec![Vector6::<f64>::zeros(); n_cameras];
+        let mut u_k = Matrix5::<f64>::zeros();
+        let mut u_camera_k = vec![Matrix6x5::<f64>::zeros(); n_cameras];
+        let mut g_k = Vector5::<f64>::zeros();
         for l in lin.iter().flatten() {
             u[l.camera] += l.j_camera.transpose() * l.j_camera * l.weight;
             g_camera[l.camera] += l.j_camera.transpose() * l.residual * l.weight;
+            if m > 0 {
+                u_k += l.j_intrinsics.transpose() * l.j_intrinsics * l.weight;
+                u_camera_k[l.camera] += l.j_camera.transpose() * l.j_intrinsics * l.weight;
+                g_k += l.j_intrinsics.transpose() * l.residual * l.weight;
+            }
+        }
+        for (k, r) in problem.intrinsics.prior_residuals(m).enumerate() {
+            let information = Correction::prior_information(k);
+            u_k[(k, k)] += information * information;
+            g_k[k] += information * r;
         }
         let sigma = problem.sigma;
         let s_rot = sigma.attitude_deg.to_radians();
@@ -221,7 +264,7 @@ pub fn adjust(problem: &mut Problem, params: &BundleParams) -> BundleSummary {
             }
         }
         // Point blocks, damped, and their share of the reduced system.
-        let dim = 6 * n_cameras;
+        let dim = at_k + m;
         let damp6 = |m: &Matrix6<f64>| {
             let mut d = *m;
             for k in 0..6 {
@@ -229,21 +272,25 @@ pub fn adjust(problem: &mut Problem, params: &BundleParams) -> BundleSummary {
             }
             d
         };
-        let point_terms: Vec<Option<(Matrix3<f64>, Vector3<f64>)>> = observations_of
+        let point_terms: Vec<Option<PointTerm>> = observations_of
             .par_iter()
             .map(|ks| {
                 let mut v = Matrix3::zeros();
                 let mut g = Vector3::zeros();
+                let mut w_k = Matrix5x3::zeros();
                 for &k in ks {
                     if let Some(l) = &lin[k] {
                         v += l.j_point.transpose() * l.j_point * l.weight;
                         g += l.j_point.transpose() * l.residual * l.weight;
+                        if m > 0 {
+                            w_k += l.j_intrinsics.transpose() * l.j_point * l.weight;
+                        }
                     }
                 }
                 for k in 0..3 {
                     v[(k, k)] += lambda * v[(k, k)].max(1e-9);
                 }
-                v.try_inverse().map(|v_inv| (v_inv, g))
+                v.try_inverse().map(|v_inv| PointTerm { v_inv, g, w_k })
             })
             .collect();
         let mut s = DMatrix::<f64>::zeros(dim, dim);
@@ -252,13 +299,28 @@ pub fn adjust(problem: &mut Problem, params: &BundleParams) -> BundleSummary {
             s.fixed_view_mut::<6, 6>(6 * i, 6 * i).copy_from(&damp6(&u[i]));
             rhs.fixed_rows_mut::<6>(6 * i).copy_from(&(-g_camera[i]));
         }
+        if m > 0 {
+            for k in 0..m {
+                rhs[at_k + k] = -g_k[k];
+                for l in 0..m {
+                    s[(at_k + k, at_k + l)] = u_k[(k, l)];
+                }
+                s[(at_k + k, at_k + k)] += lambda * u_k[(k, k)].max(1e-9);
+            }
+            for (i, coupling) in u_camera_k.iter().enumerate() {
+                let coupling = coupling.columns(0, m);
+                s.view_mut((6 * i, at_k), (6, m)).copy_from(&coupling);
+                s.view_mut((at_k, 6 * i), (m, 6)).copy_from(&coupling.transpose());
+            }
+        }
         for (ks, term) in observations_of.iter().zip(&point_terms) {
-            let Some((v_inv, g_point)) = term else { continue };
+            let Some(PointTerm { v_inv, g: g_point, w_k }) = term else { continue };
             let blocks: Vec<(usize, nalgebra::Matrix6x3<f64>)> = ks
                 .iter()
                 .filter_map(|&k| lin[k].as_ref())
                 .map(|l| (l.camera, l.j_camera.transpose() * l.j_point * l.weight))
                 .collect();
+            let w_k_v = w_k * v_inv;
             for (a, w_a) in &blocks {
                 let w_v = w_a * v_inv;
                 let mut target_rhs = rhs.fixed_rows_mut::<6>(6 * a);
@@ -268,6 +330,22 @@ pub fn adjust(problem: &mut Problem, params: &BundleParams) -> BundleSummary {
                     let mut target = s.fixed_view_mut::<6, 6>(6 * a, 6 * b);
                     target -= block;
                 }
+                if m > 0 {
+                    let cross = w_v * w_k.transpose();
+                    let cross = cross.columns(0, m);
+                    let mut target = s.view_mut((6 * a, at_k), (6, m));
+                    target -= cross;
+                    let mut target = s.view_mut((at_k, 6 * a), (m, 6));
+                    target -= cross.transpose();
+                }
+            }
+            if m > 0 {
+                let own = w_k_v * w_k.transpose();
+                let mut target = s.view_mut((at_k, at_k), (m, m));
+                target -= own.view((0, 0), (m, m));
+                let share = w_k_v * g_point;
+                let mut target_rhs = rhs.rows_mut(at_k, m);
+                target_rhs += share.rows(0, m);
             }
         }
         let Some(cholesky) = s.cholesky() else {
@@ -286,27 +364,31 @@ pub fn adjust(problem: &mut Problem, params: &BundleParams) -> BundleSummary {
             pose.world_from_camera *= UnitQuaternion::from_scaled_axis(theta);
             pose.centre_m += Vector3::new(step[3], step[4], step[5]);
         }
+        let mut d_k = Vector5::<f64>::zeros();
+        d_k.rows_mut(0, m).copy_from(&d_camera.rows(at_k, m));
+        let intrinsics = problem.intrinsics.stepped(d_k.as_slice());
         let points: Vec<Point3<f64>> = observations_of
             .par_iter()
             .zip(&point_terms)
             .enumerate()
             .map(|(j, (ks, term))| {
-                let Some((v_inv, g_point)) = term else { return problem.points[j] };
+                let Some(PointTerm { v_inv, g: g_point, .. }) = term else { return problem.points[j] };
                 let mut rhs_point = -g_point;
                 for &k in ks {
                     if let Some(l) = &lin[k] {
                         let step = d_camera.fixed_rows::<6>(6 * l.camera);
-                        rhs_point -= l.j_point.transpose() * l.j_camera * step * l.weight;
+                        rhs_point -= l.j_point.transpose() * (l.j_camera * step + l.j_intrinsics * d_k) * l.weight;
                     }
                 }
                 problem.points[j] + v_inv * rhs_point
             })
             .collect();
-        let candidate = cost(problem, &poses, &points, params.huber_px);
+        let candidate = cost(problem, &poses, &points, &intrinsics, params.huber_px);
         if candidate.is_finite() && candidate < current {
             let relative = (current - candidate) / current.max(1e-300);
             problem.poses.copy_from_slice(&poses);
             problem.points.copy_from_slice(&points);
+            *problem.intrinsics = intrinsics;
             current = candidate;
             lambda = (lambda / 3.0).max(1e-9);
             if relative < 1e-7 {
@@ -322,6 +404,14 @@ pub fn adjust(problem: &mut Problem, params: &BundleParams) -> BundleSummary {
         }
     }
     BundleSummary { iterations, initial_cost, final_cost: current, converged }
+}
+
+/// A point's eliminated block: its inverse (damped) information, gradient,
+/// and coupling to the intrinsics (∑ J_kᵀ J_X, zero when they are fixed).
+struct PointTerm {
+    v_inv: Matrix3<f64>,
+    g: Vector3<f64>,
+    w_k: Matrix5x3<f64>,
 }
 
 #[cfg(test)]
@@ -361,6 +451,7 @@ mod tests {
         let mut points = [Point3::from(point)];
         let observations = [Observation { point: 0, camera: 0, ray: Vector2::new(0.01, 0.02) }];
         let focal = [(500.0, 480.0)];
+        let mut intrinsics = Correction { focal_scale: 0.02, k1: -0.1, k2: 0.03, principal_shift: [0.01, -0.005] };
         let problem = Problem {
             poses: &mut poses,
             priors: &[pose],
@@ -368,10 +459,13 @@ mod tests {
             focal_px: &focal,
             points: &mut points,
             observations: &observations,
+            intrinsics: &mut intrinsics,
+            mode: IntrinsicsMode::Full,
         };
         let l = linearise(&problem, &observations[0], 10.0).unwrap();
         let h = 1e-6;
-        let r0 = residual_px(&pose, focal[0], &points[0], &observations[0].ray).unwrap();
+        let c = *problem.intrinsics;
+        let r0 = residual_px(&pose, focal[0], &c, &points[0], &observations[0].ray).unwrap();
         for k in 0..6 {
             let mut step = Vector6::zeros();
             step[k] = h;
@@ -380,7 +474,7 @@ mod tests {
                     * UnitQuaternion::from_scaled_axis(Vector3::new(step[0], step[1], step[2])),
                 centre_m: pose.centre_m + Vector3::new(step[3], step[4], step[5]),
             };
-            let numeric = (residual_px(&moved, focal[0], &points[0], &observations[0].ray).unwrap() - r0) / h;
+            let numeric = (residual_px(&moved, focal[0], &c, &points[0], &observations[0].ray).unwrap() - r0) / h;
             assert!(
                 (numeric - l.j_camera.column(k)).norm() < 1e-3,
                 "camera column {k}: {numeric} vs {}",
@@ -390,8 +484,15 @@ mod tests {
         for k in 0..3 {
             let mut moved = points[0];
             moved[k] += h;
-            let numeric = (residual_px(&pose, focal[0], &moved, &observations[0].ray).unwrap() - r0) / h;
+            let numeric = (residual_px(&pose, focal[0], &c, &moved, &observations[0].ray).unwrap() - r0) / h;
             assert!((numeric - l.j_point.column(k)).norm() < 1e-3, "point column {k}");
+        }
+        for k in 0..crate::refine::intrinsics::PARAMETERS {
+            let mut step = [0.0; crate::refine::intrinsics::PARAMETERS];
+            step[k] = h;
+            let moved = c.stepped(&step);
+            let numeric = (residual_px(&pose, focal[0], &moved, &points[0], &observations[0].ray).unwrap() - r0) / h;
+            assert!((numeric - l.j_intrinsics.column(k)).norm() < 1e-3, "intrinsics column {k}");
         }
     }
 
@@ -429,6 +530,7 @@ mod tests {
             .map(|p| p + Vector3::new(rng.gaussian(), rng.gaussian(), rng.gaussian()) * 0.1)
             .collect();
         let sigma = PriorSigma { horizontal_m: 0.3, vertical_m: 0.3, attitude_deg: 1.0 };
+        let mut intrinsics = Correction::default();
         let mut problem = Problem {
             poses: &mut poses,
             priors: &priors,
@@ -436,12 +538,17 @@ mod tests {
             focal_px: &focal,
             points: &mut points,
             observations: &observations,
+            intrinsics: &mut intrinsics,
+            mode: IntrinsicsMode::Fixed,
         };
         let summary = adjust(&mut problem, &BundleParams { max_iterations: 60, huber_px: 2.0 });
         assert!(summary.final_cost < summary.initial_cost * 0.01, "{summary:?}");
+        assert_eq!(intrinsics, Correction::default(), "fixed intrinsics stay as they are");
         let errors: Vec<f64> = observations
             .iter()
-            .map(|o| residual_px(&poses[o.camera], focal[o.camera], &points[o.point], &o.ray).unwrap().norm())
+            .map(|o| {
+                residual_px(&poses[o.camera], focal[o.camera], &intrinsics, &points[o.point], &o.ray).unwrap().norm()
+            })
             .collect();
         let mean = errors.iter().sum::<f64>() / errors.len() as f64;
         assert!(mean < 0.5, "mean reprojection {mean} px");
@@ -455,5 +562,85 @@ mod tests {
         let prior_worst = priors.iter().zip(&truth).map(|(p, t)| (p.centre_m - t.centre_m).norm()).fold(0.0, f64::max);
         assert!(mean_offset.norm() < 0.2, "common offset {mean_offset}");
         assert!(worst_centre < prior_worst / 10.0, "worst centre error {worst_centre} m, prior {prior_worst} m");
+    }
+
+    #[test]
+    fn a_wrong_focal_length_principal_point_and_distortion_are_recovered_with_the_poses() {
+        let mut rng = SplitMix64::new(11);
+        let (ring, points_truth) = scene(24, 400, &mut rng);
+        // Two rings, 6 m and 12 m out, and the points spread in depth: at
+        // one distance a focal length error looks like a scaled scene.
+        let truth: Vec<Pose> = ring
+            .iter()
+            .chain(&ring)
+            .enumerate()
+            .map(|(i, p)| Pose { centre_m: p.centre_m * if i < ring.len() { 0.6 } else { 1.2 }, ..*p })
+            .collect();
+        let focal = vec![(500.0, 500.0); truth.len()];
+        // The camera as it really is, against the prior's calibration.
+        let actual = Correction { focal_scale: 0.03, k1: -0.15, k2: 0.04, principal_shift: [0.006, -0.004] };
+        let mut observations = Vec::new();
+        for (j, p) in points_truth.iter().enumerate() {
+            for (i, pose) in truth.iter().enumerate() {
+                let c = pose.to_camera(p);
+                let seen = actual.apply(&Vector2::new(c.x / c.z, c.y / c.z));
+                if c.z > 0.0 && seen.x.abs() < 0.45 && seen.y.abs() < 0.35 {
+                    let noise = Vector2::new(rng.gaussian(), rng.gaussian()) * (0.3 / 500.0);
+                    observations.push(Observation { point: j, camera: i, ray: seen + noise });
+                }
+            }
+        }
+        let priors: Vec<Pose> = truth
+            .iter()
+            .map(|t| Pose {
+                world_from_camera: t.world_from_camera
+                    * UnitQuaternion::from_scaled_axis(
+                        Vector3::new(rng.gaussian(), rng.gaussian(), rng.gaussian()) * 0.2f64.to_radians(),
+                    ),
+                centre_m: t.centre_m + Vector3::new(rng.gaussian(), rng.gaussian(), rng.gaussian()) * 0.02,
+            })
+            .collect();
+        let sigma = PriorSigma { horizontal_m: 0.02, vertical_m: 0.02, attitude_deg: 0.2 };
+        let adjusted = |mode: IntrinsicsMode| {
+            let mut poses = priors.clone();
+            let mut points = points_truth.clone();
+            let mut intrinsics = Correction::default();
+            let mut problem = Problem {
+                poses: &mut poses,
+                priors: &priors,
+                sigma,
+                focal_px: &focal,
+                points: &mut points,
+                observations: &observations,
+                intrinsics: &mut intrinsics,
+                mode,
+            };
+            adjust(&mut problem, &BundleParams { max_iterations: 100, huber_px: 2.0 });
+            let errors: Vec<f64> = observations
+                .iter()
+                .map(|o| {
+                    residual_px(&poses[o.camera], focal[o.camera], &intrinsics, &points[o.point], &o.ray)
+                        .map_or(f64::INFINITY, |r| r.norm())
+                })
+                .collect();
+            let attitude_deg = poses
+                .iter()
+                .zip(&truth)
+                .map(|(p, t)| p.world_from_camera.angle_to(&t.world_from_camera).to_degrees())
+                .fold(0.0, f64::max);
+            (intrinsics, errors.iter().sum::<f64>() / errors.len() as f64, attitude_deg)
+        };
+        let (fixed, fixed_px, fixed_deg) = adjusted(IntrinsicsMode::Fixed);
+        let (full, full_px, full_deg) = adjusted(IntrinsicsMode::Full);
+        assert_eq!(fixed, Correction::default());
+        // Poses and points soak up much of a wrong calibration (the fixed
+        // fit is not far off in pixels), but only by bending the cameras.
+        assert!(full_px < 0.42 && full_px < fixed_px, "mean reprojection: fixed {fixed_px} px, full {full_px} px");
+        assert!(full_deg < 0.5 * fixed_deg, "worst attitude error: fixed {fixed_deg}°, full {full_deg}°");
+        assert!((full.focal_scale - actual.focal_scale).abs() < 0.002, "{full:?}");
+        assert!((full.k1 - actual.k1).abs() < 0.01 && (full.k2 - actual.k2).abs() < 0.02, "{full:?}");
+        for a in 0..2 {
+            assert!((full.principal_shift[a] - actual.principal_shift[a]).abs() < 0.002, "{full:?}");
+        }
     }
 }

@@ -13,6 +13,7 @@ pub mod bundle;
 pub mod epipolar;
 pub mod evaluate;
 pub mod features;
+pub mod intrinsics;
 pub mod matching;
 pub mod output;
 pub mod tracks;
@@ -28,6 +29,7 @@ use crate::reconstruct::input::{self, InputError, View};
 use bundle::{BundleParams, Pose, PriorSigma};
 use epipolar::RansacParams;
 use features::{FeatureParams, Features};
+use intrinsics::{Correction, IntrinsicsMode};
 use matching::MatchParams;
 use tracks::PairMatches;
 
@@ -54,6 +56,8 @@ pub struct RefineOptions {
     pub prior: PriorSigma,
     /// Frames are read scaled so their longer side is at most this.
     pub max_side_px: u32,
+    /// Which intrinsics are refined with the poses (one camera for every frame).
+    pub intrinsics: IntrinsicsMode,
 }
 
 impl Default for RefineOptions {
@@ -67,6 +71,7 @@ impl Default for RefineOptions {
             min_frame_observations: 30,
             prior: PriorSigma { horizontal_m: 1.0, vertical_m: 1.5, attitude_deg: 2.0 },
             max_side_px: 2000,
+            intrinsics: IntrinsicsMode::Fixed,
         }
     }
 }
@@ -185,6 +190,10 @@ pub struct Refinement {
     pub iterations: usize,
     /// The priors' σ used.
     pub prior: PriorSigma,
+    /// Which intrinsics were refined.
+    pub intrinsics_mode: IntrinsicsMode,
+    /// The correction found to the prior's intrinsics (zero when fixed).
+    pub intrinsics: Correction,
     /// Time per stage.
     pub times: RefineTimes,
 }
@@ -308,11 +317,15 @@ pub fn refine(dir: &Path, options: &RefineOptions, progress: &dyn Progress) -> R
             hint: geometry_hint(&centres),
         });
     }
-    let first = adjust_rounds(views, &priors, &priors, triangulated, options);
+    let first = adjust_rounds(views, &priors, &priors, Correction::default(), triangulated, options);
 
     // Guided matching with the poses now consistent, then the adjustment
-    // again on the denser tracks (still against the telemetry priors).
+    // again on the denser tracks (still against the telemetry priors). The
+    // rays are those the corrected intrinsics give: matching and
+    // triangulation need the true directions.
     let consistent: Vec<Isometry3<f64>> = first.poses.iter().map(Pose::camera_from_world).collect();
+    let rays =
+        if options.intrinsics == IntrinsicsMode::Fixed { rays } else { corrected_rays(&rays, &first.intrinsics) };
     let guided: Vec<PairMatches> = candidates
         .par_iter()
         .filter_map(|&(i, j)| {
@@ -332,7 +345,7 @@ pub fn refine(dir: &Path, options: &RefineOptions, progress: &dyn Progress) -> R
         })
         .collect();
     let triangulated = triangulated_tracks(&guided, &rays, &features, &consistent);
-    let mut adjusted = adjust_rounds(views, &priors, &consistent, triangulated, options);
+    let mut adjusted = adjust_rounds(views, &priors, &consistent, first.intrinsics, triangulated, options);
     adjusted.before_per_frame = first.before_per_frame;
     adjusted.iterations += first.iterations;
     let guided_count: std::collections::HashMap<(usize, usize), usize> =
@@ -407,6 +420,8 @@ pub fn refine(dir: &Path, options: &RefineOptions, progress: &dyn Progress) -> R
         after: ErrorStats::of(&adjusted.after_per_frame.concat()),
         iterations: adjusted.iterations,
         prior: options.prior,
+        intrinsics_mode: options.intrinsics,
+        intrinsics: adjusted.intrinsics,
         times,
     })
 }
@@ -441,8 +456,16 @@ fn geometry_hint(centres: &[nalgebra::Vector3<f64>]) -> String {
     }
 }
 
+/// `rays` (the prior's normalised image coordinates) as the directions
+/// `correction` says they are; one it cannot invert is left as it was
+/// (it lies far outside the field the correction was fitted on).
+fn corrected_rays(rays: &[Vec<Vector2<f64>>], correction: &Correction) -> Vec<Vec<Vector2<f64>>> {
+    rays.par_iter().map(|frame| frame.iter().map(|r| correction.invert(r).unwrap_or(*r)).collect()).collect()
+}
+
 struct Adjusted {
     poses: Vec<Pose>,
+    intrinsics: Correction,
     points: Vec<Point3<f64>>,
     colors: Vec<[u8; 3]>,
     before_per_frame: Vec<Vec<f64>>,
@@ -457,6 +480,7 @@ fn adjust_rounds(
     views: &[View],
     priors: &[Isometry3<f64>],
     initial: &[Isometry3<f64>],
+    mut intrinsics: Correction,
     triangulated: Vec<(Vec<tracks::Observation>, Point3<f64>)>,
     options: &RefineOptions,
 ) -> Adjusted {
@@ -478,19 +502,26 @@ fn adjust_rounds(
         .iter()
         .enumerate()
         .flat_map(|(j, (obs, _))| {
-            obs.iter().map(move |o| bundle::Observation { point: j, camera: o.frame, ray: o.ray.coords })
+            // The keypoint's ray under the prior's intrinsics: the
+            // adjustment applies the correction itself.
+            obs.iter().map(move |o| bundle::Observation {
+                point: j,
+                camera: o.frame,
+                ray: views[o.frame].camera.ray(o.pixel.x, o.pixel.y).xy(),
+            })
         })
         .collect();
-    let errors_per_frame = |poses: &[Pose], points: &[Point3<f64>], observations: &[bundle::Observation]| {
-        let mut per_frame = vec![Vec::new(); views.len()];
-        for o in observations {
-            let e = bundle::residual_px(&poses[o.camera], focal[o.camera], &points[o.point], &o.ray)
-                .map_or(f64::INFINITY, |r| r.norm());
-            per_frame[o.camera].push(e);
-        }
-        per_frame
-    };
-    let before_per_frame = errors_per_frame(&poses, &points, &observations);
+    let errors_per_frame =
+        |poses: &[Pose], points: &[Point3<f64>], intrinsics: &Correction, observations: &[bundle::Observation]| {
+            let mut per_frame = vec![Vec::new(); views.len()];
+            for o in observations {
+                let e = bundle::residual_px(&poses[o.camera], focal[o.camera], intrinsics, &points[o.point], &o.ray)
+                    .map_or(f64::INFINITY, |r| r.norm());
+                per_frame[o.camera].push(e);
+            }
+            per_frame
+        };
+    let before_per_frame = errors_per_frame(&poses, &points, &intrinsics, &observations);
     let mut iterations = 0;
     // (Huber threshold, drop beyond) per round, pixels.
     for (huber_px, drop_beyond_px) in [(8.0, 24.0), (2.0, 6.0), (1.0, 3.0), (1.0, f64::INFINITY)] {
@@ -501,19 +532,21 @@ fn adjust_rounds(
             focal_px: &focal,
             points: &mut points,
             observations: &observations,
+            intrinsics: &mut intrinsics,
+            mode: options.intrinsics,
         };
         let summary = bundle::adjust(&mut problem, &BundleParams { max_iterations: 30, huber_px });
         iterations += summary.iterations;
         if drop_beyond_px.is_finite() {
             observations.retain(|o| {
-                bundle::residual_px(&poses[o.camera], focal[o.camera], &points[o.point], &o.ray)
+                bundle::residual_px(&poses[o.camera], focal[o.camera], &intrinsics, &points[o.point], &o.ray)
                     .is_some_and(|r| r.norm() <= drop_beyond_px)
             });
             (points, colors, observations) = keep_seen_twice(points, colors, observations);
         }
     }
-    let after_per_frame = errors_per_frame(&poses, &points, &observations);
-    Adjusted { poses, points, colors, before_per_frame, after_per_frame, iterations }
+    let after_per_frame = errors_per_frame(&poses, &points, &intrinsics, &observations);
+    Adjusted { poses, intrinsics, points, colors, before_per_frame, after_per_frame, iterations }
 }
 
 /// Points observed at least twice, renumbered, with their observations.

@@ -13,9 +13,10 @@ use std::path::{Path, PathBuf};
 use serde::Serialize;
 use serde_json::Value;
 
+use super::intrinsics::{Correction, IntrinsicsMode, Opencv, corrected_opencv};
 use super::{ErrorStats, PRIOR_NAME, PairResult, RefineError, RefineTimes, Refinement, bundle::PriorSigma};
 use crate::cloud::{PointCloud, ply};
-use crate::reconstruct::input::opengl_camera_to_world;
+use crate::reconstruct::input::{intrinsics_of, opengl_camera_to_world};
 
 /// Files the refinement writes; never copied from the source dataset.
 const WRITTEN: [&str; 4] = ["transforms.json", PRIOR_NAME, "refine.json", "sparse.ply"];
@@ -47,6 +48,14 @@ pub fn write(refinement: &Refinement, out: Option<&Path>) -> Result<Written, Ref
     if let Some(frames) = transforms.get_mut("frames") {
         *frames = Value::Array(refined_frames);
     }
+    let intrinsics_fit_px = if refinement.intrinsics_mode == IntrinsicsMode::Fixed {
+        None
+    } else {
+        Some(
+            write_intrinsics(&mut transforms, &refinement.intrinsics)
+                .map_err(|message| RefineError::File { path: prior_path.clone(), message })?,
+        )
+    };
 
     let dir = match out {
         None => source.clone(),
@@ -60,7 +69,11 @@ pub fn write(refinement: &Refinement, out: Option<&Path>) -> Result<Written, Ref
         text.push(b'\n');
         text
     };
-    let report = serde_json::to_value(Report::of(refinement)).unwrap_or(Value::Null);
+    let mut report = serde_json::to_value(Report::of(refinement)).unwrap_or(Value::Null);
+    if let (Some(fit_error_px), Some(object)) = (intrinsics_fit_px, report.get_mut("intrinsics")) {
+        object["written"] = intrinsics_written(&transforms);
+        object["distortion_refit_max_px"] = serde_json::json!(fit_error_px);
+    }
     let cloud = PointCloud::new(refinement.points.clone())
         .with_colors(refinement.colors.clone())
         .map_err(|e| RefineError::File { path: dir.join("sparse.ply"), message: e.to_string() })?;
@@ -97,6 +110,67 @@ fn refined_frames(transforms: &Value, refinement: &Refinement) -> Result<Vec<Val
         out.push(frame);
     }
     Ok(out)
+}
+
+/// Keys that make a frame's intrinsics its own (nerfstudio reads per-frame
+/// values before the file's).
+const INTRINSICS_KEYS: [&str; 10] = ["fl_x", "fl_y", "cx", "cy", "k1", "k2", "p1", "p2", "w", "h"];
+
+/// Writes the corrected intrinsics into the file's top level (when it has
+/// intrinsics) and into every frame with intrinsics of its own, each from
+/// its own prior values; returns the largest distortion refit error, pixels.
+fn write_intrinsics(transforms: &mut Value, correction: &Correction) -> Result<f64, String> {
+    let top = transforms.clone();
+    let mut worst_px: f64 = 0.0;
+    let mut rewrite = |object: &mut Value, frame: &Value, what: &str| -> Result<(), String> {
+        let prior = intrinsics_of(frame, &top).map_err(|e| format!("{what}: {e}"))?;
+        let c = &prior.camera;
+        let opencv = Opencv { fl_x: c.fx_px, fl_y: c.fy_px, cx: c.cx_px, cy: c.cy_px, distortion: prior.distortion };
+        let (written, fit_px) = corrected_opencv(&opencv, correction, f64::from(c.width_px), f64::from(c.height_px));
+        worst_px = worst_px.max(fit_px);
+        if let Some(map) = object.as_object_mut() {
+            let d = written.distortion;
+            for (key, value) in [
+                ("fl_x", written.fl_x),
+                ("fl_y", written.fl_y),
+                ("cx", written.cx),
+                ("cy", written.cy),
+                ("k1", d.k1),
+                ("k2", d.k2),
+                ("p1", d.p1),
+                ("p2", d.p2),
+            ] {
+                map.insert(key.into(), serde_json::json!(value));
+            }
+            if map.contains_key("camera_model") || !d.is_none() {
+                map.insert("camera_model".into(), Value::from("OPENCV"));
+            }
+        }
+        Ok(())
+    };
+    if top.get("fl_x").is_some() {
+        rewrite(transforms, &top, "the top level")?;
+    }
+    if let Some(frames) = transforms.get_mut("frames").and_then(Value::as_array_mut) {
+        for (i, frame) in frames.iter_mut().enumerate() {
+            if INTRINSICS_KEYS.iter().any(|k| frame.get(k).is_some()) {
+                let own = frame.clone();
+                rewrite(frame, &own, &format!("frame {i}"))?;
+            }
+        }
+    }
+    Ok(worst_px)
+}
+
+/// The top-level intrinsics as written, for refine.json.
+fn intrinsics_written(transforms: &Value) -> Value {
+    let mut out = serde_json::Map::new();
+    for key in INTRINSICS_KEYS.iter().take(8) {
+        if let Some(v) = transforms.get(*key) {
+            out.insert((*key).into(), v.clone());
+        }
+    }
+    Value::Object(out)
 }
 
 /// A new or empty `out`, holding copies of the capture's files (not those
@@ -152,10 +226,19 @@ struct Report<'a> {
     iterations: usize,
     reprojection_before: ErrorStats,
     reprojection_after: ErrorStats,
+    intrinsics: IntrinsicsJson,
     times: RefineTimes,
     frames: Vec<FrameJson<'a>>,
     rejected: Vec<RejectedJson<'a>>,
     pairs: &'a [PairResult],
+}
+
+/// What was refined of the intrinsics; `written` and the refit error are
+/// added once the file is written.
+#[derive(Serialize)]
+struct IntrinsicsJson {
+    mode: IntrinsicsMode,
+    correction: Correction,
 }
 
 #[derive(Serialize)]
@@ -231,6 +314,7 @@ impl<'a> Report<'a> {
             iterations: r.iterations,
             reprojection_before: r.before,
             reprojection_after: r.after,
+            intrinsics: IntrinsicsJson { mode: r.intrinsics_mode, correction: r.intrinsics },
             times: r.times,
             frames,
             rejected,
