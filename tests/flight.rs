@@ -175,11 +175,13 @@ async fn the_sim_tower_mission_is_flown_end_to_end_with_every_capture_stored_and
         centre_m.last().unwrap(),
         axis_deg.last().unwrap()
     );
-    // The simulator's default GNSS (1 cm white noise and a 1 cm wandering
-    // bias per horizontal axis, 1.5 cm vertical noise) alone puts the 95th
-    // percentile of a 3-D position error near 4 cm: the tag can be no
-    // better than the navigation it comes from.
-    assert!(c95 <= 0.05, "centre error p95 {c95} m");
+    // The simulator's default GNSS: white noise of 1 cm per horizontal
+    // axis and 1.5 cm vertical, which the pose fit over ±0.25 s of
+    // telemetry averages to a third, and a bias wandering by 1 cm per axis
+    // over a minute, which no fit can see: its 3-D size alone reaches
+    // 2.8 cm at the 95th percentile of a draw. Measured: p95 2.3 cm
+    // (3.7–4.0 cm when the two neighbouring samples were interpolated).
+    assert!(c95 <= 0.035, "centre error p95 {c95} m");
     assert!(a95 <= 0.3, "axis error p95 {a95}°");
     // No frame is grossly wrong (a stale gimbal angle would be tens of degrees).
     assert!(*axis_deg.last().unwrap() <= 1.0, "axis error max {}°", axis_deg.last().unwrap());
@@ -324,6 +326,66 @@ async fn an_agent_killed_mid_flight_and_restarted_with_resume_loses_and_repeats_
     );
     assert!(killed_at >= 40 && killed_at < plan.captures.len(), "{killed_at}");
     assert_every_capture_once(&plan, &dataset_dir);
+    sim.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn fly_with_refine_refines_the_completed_capture_after_landing_and_keeps_the_telemetry_as_the_prior() {
+    let plan = plan_of("sim-chair");
+    let sim = spawn_scene(&plan, "chair", SimConfig { time_scale: 5.0, ..SimConfig::default() }).await;
+    let out = tempfile::tempdir().unwrap();
+    let dataset_dir = out.path().join("capture");
+    let mut command = std::process::Command::new(env!("CARGO_BIN_EXE_twinspect"));
+    command
+        .arg("--quiet")
+        .arg("fly")
+        .arg(repo().join("missions/sim-chair.toml"))
+        .args(["--connect", &format!("udpout:{}", sim.local_addr), "--role", "companion", "--apply-params"])
+        .arg("--out")
+        .arg(&dataset_dir)
+        // RTK-grade telemetry, as the simulator's default GNSS.
+        .args([
+            "--refine",
+            "--prior-horizontal-m",
+            "0.02",
+            "--prior-vertical-m",
+            "0.03",
+            "--prior-attitude-deg",
+            "0.2",
+        ]);
+    let output = tokio::task::spawn_blocking(move || command.output().unwrap()).await.unwrap();
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert_eq!(output.status.code(), Some(0), "{stdout}{}", String::from_utf8_lossy(&output.stderr));
+    assert!(stdout.contains("refined"), "{stdout}");
+
+    let read = |name: &str| -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(dataset_dir.join(name)).unwrap()).unwrap()
+    };
+    let (prior, refined, report) = (read("transforms.prior.json"), read("transforms.json"), read("refine.json"));
+    let prior_frames = prior["frames"].as_array().unwrap();
+    assert_eq!(prior_frames.len(), plan.captures.len(), "the prior is the flight's transforms.json");
+    assert_eq!(report["prior_sigma"], json!({"horizontal_m": 0.02, "vertical_m": 0.03, "attitude_deg": 0.2}));
+    let median_px = |key: &str| report[key]["median_px"].as_f64().unwrap();
+    // The flown frames are JPEGs, some taken on the move: about half a pixel.
+    let (before_px, after_px) = (median_px("reprojection_before"), median_px("reprojection_after"));
+    assert!(after_px <= 1.0 && after_px <= before_px, "median reprojection {before_px} → {after_px} px");
+    // Good telemetry is moved by centimetres at most.
+    let centre = |f: &serde_json::Value| {
+        let m = &f["transform_matrix"];
+        Vector3::new(m[0][3].as_f64().unwrap(), m[1][3].as_f64().unwrap(), m[2][3].as_f64().unwrap())
+    };
+    let refined_frames = refined["frames"].as_array().unwrap();
+    assert!(
+        refined_frames.len() * 10 >= prior_frames.len() * 9,
+        "{} of {} frames kept",
+        refined_frames.len(),
+        prior_frames.len()
+    );
+    for f in refined_frames {
+        let p = prior_frames.iter().find(|p| p["file_path"] == f["file_path"]).unwrap();
+        let moved_m = (centre(f) - centre(p)).norm();
+        assert!(moved_m < 0.1, "{} moved {moved_m} m", f["file_path"]);
+    }
     sim.shutdown().await;
 }
 

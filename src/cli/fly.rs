@@ -1,7 +1,9 @@
 //! `twinspect fly SPEC.toml --connect ADDR --out CAPTURE_DIR [--mqtt URL]
-//! [--resume]`: the onboard agent. Plans the spec, checks the vehicle, flies
-//! one sortie (the next one the dataset still needs), tags and stores every
-//! frame, and reports to the ground over MQTT when a broker is given.
+//! [--resume] [--refine]`: the onboard agent. Plans the spec, checks the
+//! vehicle, flies one sortie (the next one the dataset still needs), tags and
+//! stores every frame, and reports to the ground over MQTT when a broker is
+//! given. With `--refine`, a flight that completes the coverage is followed,
+//! after landing, by `twinspect refine` on the dataset in place.
 //!
 //! Exit status: 0 when the inspection's coverage is complete, 3 when the
 //! flight ended with captures still missing (fly again with `--resume`),
@@ -80,6 +82,15 @@ pub struct FlyArgs {
     /// Print the flight summary as JSON.
     #[arg(long)]
     json: bool,
+    /// Once the coverage is complete, after landing: refine the poses from the
+    /// images in place (as `twinspect refine`, with the --prior-*
+    /// uncertainties and --intrinsics; the telemetry poses kept as transforms.prior.json).
+    /// Not run after a sortie that leaves captures for the next one: the
+    /// refinement waits for the whole coverage.
+    #[arg(long)]
+    refine: bool,
+    #[command(flatten)]
+    adjustment: super::refine::AdjustmentArgs,
 }
 
 fn parse_offset(text: &str) -> Result<Vector3<f64>, String> {
@@ -151,7 +162,7 @@ pub fn run(args: &FlyArgs) -> anyhow::Result<i32> {
         },
     };
     let runtime = runtime()?;
-    runtime.block_on(async {
+    let code = runtime.block_on(async {
         let vehicle = Arc::new(args.connect.vehicle().await?);
         let mqtt = match &args.mqtt {
             Some(url) => {
@@ -186,6 +197,23 @@ pub fn run(args: &FlyArgs) -> anyhow::Result<i32> {
                     .unwrap_or_default()
             );
         }
-        Ok(if summary.stored >= summary.planned { 0 } else { 3 })
-    })
+        anyhow::Ok(if summary.stored >= summary.planned { 0 } else { 3 })
+    })?;
+    if args.refine {
+        if code == 0 {
+            let progress = super::reconstruct::Bar::with_ctrl_c();
+            let summary =
+                super::refine::refine_in_place(&args.out, &args.adjustment, &progress).with_context(|| {
+                    format!(
+                        "the flight completed the coverage, but refining {} failed (its poses are as flown)",
+                        args.out.display()
+                    )
+                })?;
+            progress.bar.finish_and_clear();
+            println!("{summary}");
+        } else {
+            tracing::warn!("not refining: the coverage is not complete (fly again with --resume, then refine)");
+        }
+    }
+    Ok(code)
 }
