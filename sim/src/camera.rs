@@ -126,6 +126,9 @@ pub struct TruthFrame {
     pub width: u32,
     /// Image size.
     pub height: u32,
+    /// The navigation's GNSS bias at exposure, ENU metres: a tag from
+    /// telemetry can be no closer to the truth than this.
+    pub gnss_bias_enu_m: [f64; 3],
 }
 
 impl TruthFrame {
@@ -137,6 +140,7 @@ impl TruthFrame {
         world_from_camera: &Isometry3<f64>,
         scene: &Enu,
         k: &Intrinsics,
+        gnss_bias_enu_m: &Vector3<f64>,
     ) -> Self {
         let c = world_from_camera.translation.vector;
         let g = scene.to_geodetic(&c);
@@ -162,6 +166,7 @@ impl TruthFrame {
             cy: k.cy_px,
             width: k.width_px,
             height: k.height_px,
+            gnss_bias_enu_m: [gnss_bias_enu_m.x, gnss_bias_enu_m.y, gnss_bias_enu_m.z],
         }
     }
 }
@@ -246,6 +251,7 @@ mod tests {
             mode: Mode::Hold,
             battery_fraction: 1.0,
             mission_seq: 0,
+            gnss_bias_enu_m: Vector3::zeros(),
         }
     }
 

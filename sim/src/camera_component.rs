@@ -220,13 +220,22 @@ impl CameraComponent {
                     let supersampling = self.config.supersampling.max(1);
                     let format = self.format.clone();
                     let scene_frame = self.scene_frame;
+                    let gnss_bias_enu_m = truth.gnss_bias_enu_m;
                     tokio::task::spawn_blocking(move || {
                         let image = scene.render(&intrinsics, &pose, supersampling);
                         let frame = match camera::save_image(&image, &path, &format, time_utc_us) {
                             Ok(()) => {
                                 captured.capture_result = MavBool::MAV_BOOL_TRUE;
                                 captured.file_url = format!("file://{}", path.display()).as_str().into();
-                                Some(TruthFrame::new(file, index, time_utc_us, &pose, &scene_frame, &intrinsics))
+                                Some(TruthFrame::new(
+                                    file,
+                                    index,
+                                    time_utc_us,
+                                    &pose,
+                                    &scene_frame,
+                                    &intrinsics,
+                                    &gnss_bias_enu_m,
+                                ))
                             }
                             Err(e) => {
                                 tracing::warn!("image {index}: {e}");

@@ -202,6 +202,8 @@ fn truth_of(followed: &Followed, frame: &Enu, now: f64) -> Option<Truth> {
         mode: Mode::Mission,
         battery_fraction: 1.0,
         mission_seq: 0,
+        // The camera follows the autopilot's estimate: its truth is that estimate.
+        gnss_bias_enu_m: Vector3::zeros(),
     })
 }
 

@@ -78,6 +78,9 @@ pub struct Truth {
     pub battery_fraction: f64,
     /// Current mission item.
     pub mission_seq: u16,
+    /// The GNSS bias now, ENU metres: the reported position minus the
+    /// truth, less its white noise (no image-free method can see it).
+    pub gnss_bias_enu_m: Vector3<f64>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -263,6 +266,7 @@ impl Vehicle {
             mode: self.mode,
             battery_fraction: self.battery_wh / self.capacity_wh,
             mission_seq: self.mission_seq,
+            gnss_bias_enu_m: self.gnss_bias,
         }
     }
 
