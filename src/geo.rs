@@ -76,6 +76,14 @@ impl Geodetic {
     }
 }
 
+/// UTM coordinates (WGS84) of `point` in `zone` (1–60, northern or
+/// southern hemisphere by the sign of the latitude): easting, northing
+/// (false northing 10 000 km in the south) and the altitude unchanged, metres.
+pub fn utm_from_geodetic(point: &Geodetic, zone: u8) -> Vector3<f64> {
+    let (northing, easting, _convergence) = utm::to_utm_wgs84(point.lat_deg, point.lon_deg, zone);
+    Vector3::new(easting, northing, point.alt_amsl_m)
+}
+
 /// A local East-North-Up frame tangent to the ellipsoid at `origin`.
 #[derive(Debug, Clone)]
 pub struct LocalFrame {
@@ -152,6 +160,16 @@ mod tests {
     use super::*;
 
     const ZURICH: Geodetic = Geodetic { lat_deg: 47.397742, lon_deg: 8.545594, alt_amsl_m: 488.0 };
+
+    #[test]
+    fn utm_coordinates_match_an_independent_transverse_mercator_computation() {
+        // Zürich, 47.397742 N 8.545594 E, in zone 32: 465 710.76 E,
+        // 5 249 465.36 N by Krüger's series to n³ (Karney 2011), computed
+        // independently of the crate.
+        let utm = utm_from_geodetic(&ZURICH, 32);
+        assert!((utm.x - 465_710.76).abs() < 0.05 && (utm.y - 5_249_465.36).abs() < 0.05, "{utm}");
+        assert_eq!(utm.z, ZURICH.alt_amsl_m);
+    }
 
     #[test]
     fn geodetic_survives_a_round_trip_through_ecef_to_a_millimetre() {

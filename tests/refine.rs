@@ -249,3 +249,37 @@ fn a_focal_length_written_four_percent_long_is_refined_back_with_the_poses_and_w
     let median_px = report["reprojection_after"]["median_px"].as_f64().unwrap();
     assert!(median_px < 0.5, "median reprojection {median_px} px");
 }
+
+#[test]
+fn the_brighton_beach_dji_photos_import_as_a_dataset_with_their_gps_and_gimbal_attitude_as_poses() {
+    let photos = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/drone-brighton-beach/images");
+    let dir = tempfile::tempdir().unwrap();
+    let capture = dir.path().join("capture");
+    let output = std::process::Command::new(env!("CARGO_BIN_EXE_twinspect"))
+        .args(["--quiet", "import-photos"])
+        .arg(&photos)
+        .arg("--out")
+        .arg(&capture)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(output.status.success(), "{stdout}{}", String::from_utf8_lossy(&output.stderr));
+    assert!(stdout.contains("18 photos imported (0 skipped)"), "{stdout}");
+    let transforms: Value =
+        serde_json::from_str(&std::fs::read_to_string(capture.join("transforms.json")).unwrap()).unwrap();
+    // FC300S, "20 mm" on 4000 px: 2222 px.
+    assert!((transforms["fl_x"].as_f64().unwrap() - 2222.2).abs() < 0.1, "{}", transforms["fl_x"]);
+    assert_eq!((transforms["w"].as_u64(), transforms["h"].as_u64()), (Some(4000), Some(2250)));
+    // DJI_0018 is the origin; DJI_0023 is five shots up the first line, to the north-east.
+    let capture_read = read_capture(&capture, 1000).unwrap();
+    assert_eq!(capture_read.views.len(), 18);
+    let first = &capture_read.views[0];
+    assert!(first.centre().norm() < 1e-6, "{}", first.centre());
+    assert!((first.forward() - -Vector3::z()).norm() < 0.01, "nadir: {}", first.forward());
+    let line = capture_read.views[5].centre();
+    let bearing_deg = line.x.atan2(line.y).to_degrees();
+    assert!(line.xy().norm() > 50.0 && (bearing_deg - 45.0).abs() < 5.0, "{line}: bearing {bearing_deg}°");
+    // The image's top points along the camera heading (45°, the flight line).
+    let up = first.camera_from_world.inverse().rotation * -Vector3::y();
+    assert!((up.x.atan2(up.y).to_degrees() - 45.0).abs() < 1.0, "image top {up}");
+}

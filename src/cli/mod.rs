@@ -8,6 +8,7 @@ mod connect;
 #[cfg(feature = "demo")]
 mod demo;
 mod fly;
+mod import_photos;
 mod inspect;
 mod params;
 mod plan;
@@ -48,6 +49,8 @@ enum Command {
     Reconstruct(reconstruct::ReconstructArgs),
     /// Refine a capture's poses from its images (bundle adjustment with the telemetry as priors).
     Refine(refine::RefineArgs),
+    /// Turn another drone's geotagged photos (EXIF GPS, DJI XMP attitude) into a capture dataset.
+    ImportPhotos(import_photos::ImportPhotosArgs),
     /// Read a MAVLink recording (.tlog) and print its census: messages, rates, vehicle, mission as flown.
     Replay(replay::ReplayArgs),
     /// Upload a mission (.plan, plan.json or .waypoints) with its fence and rally points, and verify it by reading it back.
@@ -99,6 +102,7 @@ impl Cli {
             },
             Command::Reconstruct(args) => reconstruct::run(&args),
             Command::Refine(args) => refine::run(&args),
+            Command::ImportPhotos(args) => import_photos::run(&args),
             Command::Replay(args) => replay::run(&args),
             Command::Upload(args) => upload::run_upload(&args),
             Command::Download(args) => upload::run_download(&args),
