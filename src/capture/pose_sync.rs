@@ -34,8 +34,9 @@ use crate::geo::{Geodetic, LocalFrame, world_from_camera_rotation};
 pub const HISTORY_MS: f64 = 120_000.0;
 
 /// Half the span of the position fit, vehicle milliseconds. Inspection
-/// shots are taken in steady flight; over ±0.25 s a quadratic follows its
-/// track to well under a millimetre.
+/// shots are taken in steady flight, which a quadratic follows exactly (and
+/// a symmetric fit cancels any cubic term); a step in acceleration within
+/// ±0.25 s (a waypoint's braking) bends it, by an amount not measured here.
 pub const SMOOTHING_HALF_WINDOW_MS: f64 = 250.0;
 
 /// Fewer samples than this in the (symmetric) window: no fit, the two
