@@ -440,6 +440,37 @@ mod tests {
         (poses, points)
     }
 
+    /// Every point seen by the cameras whose view it is in (about ±25° off
+    /// axis) through the intrinsics `actual`, with 0.3 px of noise at 500 px.
+    fn observe(truth: &[Pose], points: &[Point3<f64>], actual: &Correction, rng: &mut SplitMix64) -> Vec<Observation> {
+        let mut observations = Vec::new();
+        for (j, p) in points.iter().enumerate() {
+            for (i, pose) in truth.iter().enumerate() {
+                let c = pose.to_camera(p);
+                let seen = actual.apply(&Vector2::new(c.x / c.z, c.y / c.z));
+                if c.z > 0.0 && seen.x.abs() < 0.45 && seen.y.abs() < 0.35 {
+                    let noise = Vector2::new(rng.gaussian(), rng.gaussian()) * (0.3 / 500.0);
+                    observations.push(Observation { point: j, camera: i, ray: seen + noise });
+                }
+            }
+        }
+        observations
+    }
+
+    /// The true poses with Gaussian noise: `centre_m` per axis, `attitude_deg` about each axis.
+    fn noisy(truth: &[Pose], centre_m: f64, attitude_deg: f64, rng: &mut SplitMix64) -> Vec<Pose> {
+        truth
+            .iter()
+            .map(|t| Pose {
+                world_from_camera: t.world_from_camera
+                    * UnitQuaternion::from_scaled_axis(
+                        Vector3::new(rng.gaussian(), rng.gaussian(), rng.gaussian()) * attitude_deg.to_radians(),
+                    ),
+                centre_m: t.centre_m + Vector3::new(rng.gaussian(), rng.gaussian(), rng.gaussian()) * centre_m,
+            })
+            .collect()
+    }
+
     #[test]
     fn the_analytic_jacobians_match_finite_differences_of_the_update_rule() {
         let pose = Pose {
@@ -501,29 +532,9 @@ mod tests {
         let mut rng = SplitMix64::new(5);
         let (truth, points_truth) = scene(24, 300, &mut rng);
         let focal = vec![(500.0, 500.0); truth.len()];
-        let mut observations = Vec::new();
-        for (j, p) in points_truth.iter().enumerate() {
-            for (i, pose) in truth.iter().enumerate() {
-                let c = pose.to_camera(p);
-                let (u, v) = (c.x / c.z, c.y / c.z);
-                // Seen by cameras whose view it is in (about ±25° off axis), with 0.3 px noise.
-                if c.z > 0.0 && u.abs() < 0.45 && v.abs() < 0.35 {
-                    let noise = Vector2::new(rng.gaussian(), rng.gaussian()) * (0.3 / 500.0);
-                    observations.push(Observation { point: j, camera: i, ray: Vector2::new(u, v) + noise });
-                }
-            }
-        }
+        let observations = observe(&truth, &points_truth, &Correction::default(), &mut rng);
         // Priors: 0.3 m and 1° of noise about the truth.
-        let priors: Vec<Pose> = truth
-            .iter()
-            .map(|t| Pose {
-                world_from_camera: t.world_from_camera
-                    * UnitQuaternion::from_scaled_axis(
-                        Vector3::new(rng.gaussian(), rng.gaussian(), rng.gaussian()) * 1f64.to_radians(),
-                    ),
-                centre_m: t.centre_m + Vector3::new(rng.gaussian(), rng.gaussian(), rng.gaussian()) * 0.3,
-            })
-            .collect();
+        let priors = noisy(&truth, 0.3, 1.0, &mut rng);
         let mut poses = priors.clone();
         let mut points: Vec<Point3<f64>> = points_truth
             .iter()
@@ -579,27 +590,8 @@ mod tests {
         let focal = vec![(500.0, 500.0); truth.len()];
         // The camera as it really is, against the prior's calibration.
         let actual = Correction { focal_scale: 0.03, k1: -0.15, k2: 0.04, principal_shift: [0.006, -0.004] };
-        let mut observations = Vec::new();
-        for (j, p) in points_truth.iter().enumerate() {
-            for (i, pose) in truth.iter().enumerate() {
-                let c = pose.to_camera(p);
-                let seen = actual.apply(&Vector2::new(c.x / c.z, c.y / c.z));
-                if c.z > 0.0 && seen.x.abs() < 0.45 && seen.y.abs() < 0.35 {
-                    let noise = Vector2::new(rng.gaussian(), rng.gaussian()) * (0.3 / 500.0);
-                    observations.push(Observation { point: j, camera: i, ray: seen + noise });
-                }
-            }
-        }
-        let priors: Vec<Pose> = truth
-            .iter()
-            .map(|t| Pose {
-                world_from_camera: t.world_from_camera
-                    * UnitQuaternion::from_scaled_axis(
-                        Vector3::new(rng.gaussian(), rng.gaussian(), rng.gaussian()) * 0.2f64.to_radians(),
-                    ),
-                centre_m: t.centre_m + Vector3::new(rng.gaussian(), rng.gaussian(), rng.gaussian()) * 0.02,
-            })
-            .collect();
+        let observations = observe(&truth, &points_truth, &actual, &mut rng);
+        let priors = noisy(&truth, 0.02, 0.2, &mut rng);
         let sigma = PriorSigma { horizontal_m: 0.02, vertical_m: 0.02, attitude_deg: 0.2 };
         let adjusted = |mode: IntrinsicsMode| {
             let mut poses = priors.clone();
