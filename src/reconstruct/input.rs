@@ -186,6 +186,7 @@ pub enum InputError {
 }
 
 /// The intrinsics keys of one frame, falling back to the file's top level.
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub(crate) struct Intrinsics {
     /// The pinhole part, in the file's pixels.
     pub camera: Pinhole,

@@ -10,7 +10,7 @@
 //! principal point in units of the focal length (so one correction serves
 //! frames read at any scale). `focal` refines s; `full` all five.
 //!
-//! Written back ([`corrected_opencv`]), the correction becomes OPENCV
+//! Written back (`corrected_opencv`), the correction becomes OPENCV
 //! intrinsics of the original images: f' = f·(1 + s), c' = c + f ⊙ δc, and
 //! the distortion of the composed model (the prior's distortion after the
 //! correction) refitted to k1, k2, p1, p2 by linear least squares over the
@@ -20,7 +20,7 @@
 use nalgebra::{Matrix2, Matrix4, Vector2, Vector4};
 use serde::Serialize;
 
-use crate::reconstruct::input::Distortion;
+use crate::reconstruct::input::{Distortion, Intrinsics, Pinhole};
 
 /// Which intrinsics are refined.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum, Serialize)]
@@ -139,33 +139,19 @@ impl Correction {
     }
 }
 
-/// OPENCV intrinsics of one image (or of all, at the top of transforms.json).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct Opencv {
-    /// Focal lengths, pixels.
-    pub fl_x: f64,
-    /// Focal length, y, pixels.
-    pub fl_y: f64,
-    /// Principal point, pixels.
-    pub cx: f64,
-    /// Principal point, y, pixels.
-    pub cy: f64,
-    /// Distortion.
-    #[serde(skip)]
-    pub distortion: Distortion,
-}
-
-/// `prior` (an image `width_px` × `height_px`) with `correction` applied,
-/// and the largest error of the refitted distortion over the image, pixels.
-pub fn corrected_opencv(prior: &Opencv, correction: &Correction, width_px: f64, height_px: f64) -> (Opencv, f64) {
+/// `prior` (one image's or the file's OPENCV intrinsics, in its pixels)
+/// with `correction` applied, and the largest error of the refitted
+/// distortion over the image, pixels.
+pub(crate) fn corrected_opencv(prior: &Intrinsics, correction: &Correction) -> (Intrinsics, f64) {
     let scale = 1.0 + correction.focal_scale;
     let [dx, dy] = correction.principal_shift;
-    let corrected = Opencv {
-        fl_x: prior.fl_x * scale,
-        fl_y: prior.fl_y * scale,
-        cx: prior.cx + prior.fl_x * dx,
-        cy: prior.cy + prior.fl_y * dy,
-        distortion: Distortion::default(),
+    let p = &prior.camera;
+    let camera = Pinhole {
+        fx_px: p.fx_px * scale,
+        fy_px: p.fy_px * scale,
+        cx_px: p.cx_px + p.fx_px * dx,
+        cy_px: p.cy_px + p.fy_px * dy,
+        ..*p
     };
     // The composed distortion D'(p) = (D_prior(q(p)) − δc) / (1 + s), sampled
     // over the corrected camera's field; D'(p) − p is linear in (k1, k2, p1, p2).
@@ -188,9 +174,10 @@ pub fn corrected_opencv(prior: &Opencv, correction: &Correction, width_px: f64, 
             2.0 * x * y,
         )
     };
+    let (width_px, height_px) = (f64::from(camera.width_px), f64::from(camera.height_px));
     let samples: Vec<Vector2<f64>> = (0..=16)
         .flat_map(|i| (0..=12).map(move |j| (f64::from(i) / 16.0 * width_px, f64::from(j) / 12.0 * height_px)))
-        .map(|(u, v)| Vector2::new((u - corrected.cx) / corrected.fl_x, (v - corrected.cy) / corrected.fl_y))
+        .map(|(u, v)| camera.ray(u, v).xy())
         .collect();
     let mut normal = Matrix4::<f64>::zeros();
     let mut rhs = Vector4::<f64>::zeros();
@@ -200,17 +187,17 @@ pub fn corrected_opencv(prior: &Opencv, correction: &Correction, width_px: f64, 
         rhs += a.transpose() * (composed(p) - p);
     }
     let Some(coefficients) = normal.cholesky().map(|c| c.solve(&rhs)) else {
-        return (Opencv { distortion: prior.distortion, ..corrected }, f64::INFINITY);
+        return (Intrinsics { camera, distortion: prior.distortion }, f64::INFINITY);
     };
     let distortion = Distortion { k1: coefficients[0], k2: coefficients[1], p1: coefficients[2], p2: coefficients[3] };
     let fit_error_px = samples
         .iter()
         .map(|p| {
             let e = basis(p) * coefficients + p - composed(p);
-            (e.x * corrected.fl_x).hypot(e.y * corrected.fl_y)
+            (e.x * camera.fx_px).hypot(e.y * camera.fy_px)
         })
         .fold(0.0, f64::max);
-    (Opencv { distortion, ..corrected }, fit_error_px)
+    (Intrinsics { camera, distortion }, fit_error_px)
 }
 
 #[cfg(test)]
@@ -252,29 +239,32 @@ mod tests {
 
     #[test]
     fn without_prior_distortion_the_written_intrinsics_reproduce_the_correction_exactly() {
-        let prior = Opencv { fl_x: 500.0, fl_y: 502.0, cx: 320.0, cy: 240.0, distortion: Distortion::default() };
-        let (written, fit_error_px) = corrected_opencv(&prior, &FULL, 640.0, 480.0);
+        let camera = Pinhole { width_px: 640, height_px: 480, fx_px: 500.0, fy_px: 502.0, cx_px: 320.0, cy_px: 240.0 };
+        let prior = Intrinsics { camera, distortion: Distortion::default() };
+        let (written, fit_error_px) = corrected_opencv(&prior, &FULL);
         assert!(fit_error_px < 1e-9, "{fit_error_px}");
-        assert!((written.fl_x - 515.0).abs() < 1e-9 && (written.cx - 322.0).abs() < 1e-9, "{written:?}");
+        let w = written.camera;
+        assert!((w.fx_px - 515.0).abs() < 1e-9 && (w.cx_px - 322.0).abs() < 1e-9, "{written:?}");
         assert!((written.distortion.k1 + 0.08).abs() < 1e-9 && (written.distortion.k2 - 0.02).abs() < 1e-9);
         assert!(written.distortion.p1.abs() < 1e-12 && written.distortion.p2.abs() < 1e-12);
         // A raw pixel through the written model equals the correction's.
         let p = Vector2::new(0.25, -0.2);
         let q = FULL.apply(&p);
-        let ours = (prior.fl_x * q.x + prior.cx, prior.fl_y * q.y + prior.cy);
+        let ours = (camera.fx_px * q.x + camera.cx_px, camera.fy_px * q.y + camera.cy_px);
         let (x, y) = written.distortion.apply(p.x, p.y);
-        let theirs = (written.fl_x * x + written.cx, written.fl_y * y + written.cy);
+        let theirs = (w.fx_px * x + w.cx_px, w.fy_px * y + w.cy_px);
         assert!((ours.0 - theirs.0).abs() < 1e-9 && (ours.1 - theirs.1).abs() < 1e-9, "{ours:?} vs {theirs:?}");
     }
 
     #[test]
     fn with_prior_distortion_the_refit_stays_within_a_tenth_of_a_pixel() {
         let distortion = Distortion { k1: -0.12, k2: 0.03, p1: 0.001, p2: -0.0005 };
-        let prior = Opencv { fl_x: 1000.0, fl_y: 1000.0, cx: 960.0, cy: 540.0, distortion };
+        let camera =
+            Pinhole { width_px: 1920, height_px: 1080, fx_px: 1000.0, fy_px: 1000.0, cx_px: 960.0, cy_px: 540.0 };
         let focal_only = Correction { focal_scale: 0.02, ..Correction::default() };
-        let (written, fit_error_px) = corrected_opencv(&prior, &focal_only, 1920.0, 1080.0);
+        let (written, fit_error_px) = corrected_opencv(&Intrinsics { camera, distortion }, &focal_only);
         assert!(fit_error_px < 0.1, "{fit_error_px} px");
-        assert!((written.fl_x - 1020.0).abs() < 1e-9);
+        assert!((written.camera.fx_px - 1020.0).abs() < 1e-9);
         // A wider focal sees the same lens distortion over a smaller normalised field.
         assert!(written.distortion.k1 < 0.0 && (written.distortion.k1 - distortion.k1 * 1.02f64.powi(2)).abs() < 0.01);
     }

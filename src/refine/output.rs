@@ -13,7 +13,7 @@ use std::path::{Path, PathBuf};
 use serde::Serialize;
 use serde_json::Value;
 
-use super::intrinsics::{Correction, IntrinsicsMode, Opencv, corrected_opencv};
+use super::intrinsics::{Correction, IntrinsicsMode, corrected_opencv};
 use super::{ErrorStats, PRIOR_NAME, PairResult, RefineError, RefineTimes, Refinement, bundle::PriorSigma};
 use crate::cloud::{PointCloud, ply};
 use crate::reconstruct::input::{intrinsics_of, opengl_camera_to_world};
@@ -124,17 +124,15 @@ fn write_intrinsics(transforms: &mut Value, correction: &Correction) -> Result<f
     let mut worst_px: f64 = 0.0;
     let mut rewrite = |object: &mut Value, frame: &Value, what: &str| -> Result<(), String> {
         let prior = intrinsics_of(frame, &top).map_err(|e| format!("{what}: {e}"))?;
-        let c = &prior.camera;
-        let opencv = Opencv { fl_x: c.fx_px, fl_y: c.fy_px, cx: c.cx_px, cy: c.cy_px, distortion: prior.distortion };
-        let (written, fit_px) = corrected_opencv(&opencv, correction, f64::from(c.width_px), f64::from(c.height_px));
+        let (written, fit_px) = corrected_opencv(&prior, correction);
         worst_px = worst_px.max(fit_px);
         if let Some(map) = object.as_object_mut() {
-            let d = written.distortion;
+            let (c, d) = (written.camera, written.distortion);
             for (key, value) in [
-                ("fl_x", written.fl_x),
-                ("fl_y", written.fl_y),
-                ("cx", written.cx),
-                ("cy", written.cy),
+                ("fl_x", c.fx_px),
+                ("fl_y", c.fy_px),
+                ("cx", c.cx_px),
+                ("cy", c.cy_px),
                 ("k1", d.k1),
                 ("k2", d.k2),
                 ("p1", d.p1),
