@@ -93,6 +93,19 @@ pub enum RegistrationError {
         /// The search bound.
         max_distance_m: f64,
     },
+    /// ICP changed the scale by more than [`MAX_SCALE_CHANGE`]: it
+    /// collapsed (or blew up) instead of converging.
+    #[error(
+        "the scale did not converge: ICP took it from {start_scale:.4} to {final_scale:.4}, more than a factor {max_change} (the current cloud shrinks onto the reference when most of its points are far from the reference surface); align rigidly (--no-scale) or start from a better guess"
+    )]
+    ScaleDiverged {
+        /// The scale ICP started from.
+        start_scale: f64,
+        /// Where it ended.
+        final_scale: f64,
+        /// [`MAX_SCALE_CHANGE`].
+        max_change: f64,
+    },
     /// After alignment too few current points lie on the reference surface,
     /// or the plane residuals are spread wider than the finest voxel (two
     /// different shapes laid over each other).
@@ -117,6 +130,17 @@ pub enum RegistrationError {
         rmse_m: f64,
     },
 }
+
+/// ICP refines a scale; it cannot find one from scratch. A final scale
+/// more than this factor away from where ICP started (the coarse
+/// alignment's estimate, the given guess, or 1) is a collapse: when most
+/// current points are far from the reference surface (a sparse model with
+/// gross errors, clouds that barely overlap), shrinking the current cloud
+/// into a blob on the reference reduces every residual, and each iteration
+/// shrinks it further. Legitimate corrections of a coarse estimate stay
+/// well inside the factor (the 5 % of the benchmark pairs; tens of percent
+/// where a partial scan skews the coarse estimate's RMS radii).
+pub const MAX_SCALE_CHANGE: f64 = 4.0;
 
 /// Where ICP starts.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -253,7 +277,9 @@ pub fn register(
         }
     };
 
+    let start_scale = transform.scaling();
     let levels = voxel_sizes_m.len();
+    let stage_started = std::time::Instant::now();
     let mut max_distance_m = diagonal_m;
     let mut finest = None;
     let mut converged = false;
@@ -299,6 +325,14 @@ pub fn register(
         iterations += outcome.iterations;
         transform = outcome.transform;
         converged = outcome.converged;
+        tracing::debug!(
+            voxel_size_m,
+            points = current_down.len(),
+            iterations = outcome.iterations,
+            converged,
+            elapsed_s = stage_started.elapsed().as_secs_f64(),
+            "point-to-point level"
+        );
         // The next level starts from a bound that holds this level's inliers.
         max_distance_m = (SEARCH_IN_SCALES * outcome.kernel_scale_m).max(voxel_size_m);
         if level + 1 == levels {
@@ -330,6 +364,21 @@ pub fn register(
         iterations += outcome.iterations;
         transform = outcome.transform;
         converged = outcome.converged;
+        tracing::debug!(
+            iterations = outcome.iterations,
+            converged,
+            elapsed_s = stage_started.elapsed().as_secs_f64(),
+            "point-to-plane refinement"
+        );
+    }
+
+    let scale_change = transform.scaling() / start_scale;
+    if !(scale_change.is_finite() && (1.0 / MAX_SCALE_CHANGE..=MAX_SCALE_CHANGE).contains(&scale_change)) {
+        return Err(RegistrationError::ScaleDiverged {
+            start_scale,
+            final_scale: transform.scaling(),
+            max_change: MAX_SCALE_CHANGE,
+        });
     }
 
     let quality =

@@ -252,6 +252,36 @@ fn clouds_far_apart_without_coarse_alignment_are_an_error() {
 }
 
 #[test]
+fn a_model_whose_points_are_mostly_far_off_the_surface_is_a_scale_error_not_a_collapsed_transform() {
+    // A 60 m terrain patch, and a "model" of it whose heights are wrong by
+    // metres (a sparse reconstruction gone astray): shrinking the model into
+    // a blob on the terrain lowers every residual, so a free scale collapses.
+    let mut rng = Rng(11);
+    let terrain = |x: f64, y: f64| 0.5 * (x / 9.0).sin() + 0.3 * (y / 7.0).cos();
+    let reference: Vec<Point3<f64>> = (0..3600)
+        .map(|i| {
+            let (x, y) = ((i % 60) as f64, (i / 60) as f64);
+            Point3::new(x, y, terrain(x, y))
+        })
+        .collect();
+    let current: Vec<Point3<f64>> = (0..1500)
+        .map(|_| {
+            let (x, y) = (60.0 * rng.uniform(), 60.0 * rng.uniform());
+            Point3::new(x, y, terrain(x, y) + 8.0 * rng.gaussian())
+        })
+        .collect();
+    let config = RegistrationConfig { initial: InitialGuess::Identity, ..RegistrationConfig::default() };
+    let error = register(&PointCloud::new(reference), &PointCloud::new(current), &config).unwrap_err();
+    match error {
+        RegistrationError::ScaleDiverged { start_scale, final_scale, .. } => {
+            assert_eq!(start_scale, 1.0);
+            assert!(final_scale < 1.0 / MAX_SCALE_CHANGE, "{final_scale}");
+        }
+        other => panic!("expected a scale error, got: {other}"),
+    }
+}
+
+#[test]
 fn a_different_object_does_not_overlap_and_is_an_error_not_a_transform() {
     let reference = PointCloud::new(sample(&unchanged(), 20_000, 0.01, 0.0, 1));
     let mut rng = Rng(3);
