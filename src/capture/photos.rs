@@ -173,28 +173,16 @@ pub fn read_photo(path: &Path) -> Result<PhotoPose, String> {
     })
 }
 
-/// The image size from the JPEG's start-of-frame segment.
+/// The pixel size from the JPEG's frame header (the `image` crate reads the
+/// markers, fill bytes and standalone markers included, without decoding
+/// the image).
 fn jpeg_size(bytes: &[u8]) -> Result<(u32, u32), String> {
-    if bytes.get(..2) != Some(&[0xFF, 0xD8]) {
-        return Err("not a JPEG (no start-of-image marker)".into());
+    let reader = image::ImageReader::with_format(std::io::Cursor::new(bytes), image::ImageFormat::Jpeg);
+    match reader.into_dimensions() {
+        Ok((width, height)) if width > 0 && height > 0 => Ok((width, height)),
+        Ok(_) => Err("JPEG of size 0".into()),
+        Err(e) => Err(format!("not a readable JPEG ({e})")),
     }
-    let mut at = 2;
-    while at + 4 <= bytes.len() {
-        if bytes[at] != 0xFF {
-            return Err(format!("malformed JPEG at byte {at}: expected a marker"));
-        }
-        let marker = bytes[at + 1];
-        let length = usize::from(u16::from_be_bytes([bytes[at + 2], bytes[at + 3]]));
-        // Baseline, extended, progressive and lossless start-of-frame markers.
-        if matches!(marker, 0xC0..=0xC3 | 0xC5..=0xC7 | 0xC9..=0xCB | 0xCD..=0xCF) {
-            let frame = bytes.get(at + 4..at + 9).ok_or("truncated JPEG start-of-frame")?;
-            let height = u32::from(u16::from_be_bytes([frame[1], frame[2]]));
-            let width = u32::from(u16::from_be_bytes([frame[3], frame[4]]));
-            return if width > 0 && height > 0 { Ok((width, height)) } else { Err("JPEG of size 0".into()) };
-        }
-        at += 2 + length;
-    }
-    Err("no JPEG start-of-frame segment".into())
 }
 
 /// The XMP packet's text, if the file has one.
@@ -387,11 +375,26 @@ mod tests {
     }
 
     #[test]
+    fn the_pixel_size_is_read_past_fill_bytes_before_a_marker() {
+        let mut encoded = Vec::new();
+        image::codecs::jpeg::JpegEncoder::new(&mut encoded)
+            .encode(&[90u8; 24 * 16 * 3], 24, 16, image::ExtendedColorType::Rgb8)
+            .unwrap();
+        // ITU-T T.81 B.1.1.2: any number of 0xFF fill bytes may precede a marker.
+        let mut filled = encoded[..2].to_vec();
+        filled.extend_from_slice(&[0xFF; 5]);
+        filled.extend_from_slice(&encoded[2..]);
+        assert_eq!(jpeg_size(&encoded), Ok((24, 16)));
+        assert_eq!(jpeg_size(&filled), Ok((24, 16)));
+        assert!(jpeg_size(&encoded[..20]).unwrap_err().contains("not a readable JPEG"));
+    }
+
+    #[test]
     fn a_file_that_is_not_a_jpeg_or_has_no_gps_says_so() {
         let dir = tempfile::tempdir().unwrap();
         let text = dir.path().join("notes.jpg");
         std::fs::write(&text, b"not an image").unwrap();
-        assert!(read_photo(&text).unwrap_err().contains("not a JPEG"));
+        assert!(read_photo(&text).unwrap_err().contains("not a readable JPEG"));
         // A valid JPEG without EXIF.
         let plain = dir.path().join("plain.jpg");
         let mut bytes = Vec::new();
