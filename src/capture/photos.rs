@@ -241,8 +241,21 @@ pub struct Imported {
 
 /// Imports the JPEGs in `photos_dir` into a new dataset folder `out`
 /// (`images/` and `transforms.json`); `focal_px` overrides the EXIF-derived
-/// focal length. Photos of another size than the first are skipped.
+/// focal length. Photos of another size than the first are skipped. All or
+/// nothing: the dataset is built in a hidden folder beside `out` and renamed
+/// into place once complete, so a failure part-way (a photo that cannot be
+/// copied, a full disk) leaves no half dataset behind.
 pub fn import(photos_dir: &Path, out: &Path, focal_px: Option<f64>) -> Result<Imported, PhotoError> {
+    import_with(photos_dir, out, focal_px, |from, to| std::fs::copy(from, to).map(|_| ()))
+}
+
+/// [`import`] with the file copy given (the tests make it fail part-way).
+fn import_with(
+    photos_dir: &Path,
+    out: &Path,
+    focal_px: Option<f64>,
+    copy: impl Fn(&Path, &Path) -> std::io::Result<()>,
+) -> Result<Imported, PhotoError> {
     let file_error =
         |path: &Path, e: std::io::Error| PhotoError::File { path: path.to_path_buf(), message: e.to_string() };
     let mut paths: Vec<PathBuf> = std::fs::read_dir(photos_dir)
@@ -294,13 +307,45 @@ pub fn import(photos_dir: &Path, out: &Path, focal_px: Option<f64>) -> Result<Im
     if out.exists() && std::fs::read_dir(out).map_err(|e| file_error(out, e))?.next().is_some() {
         return Err(PhotoError::OutNotEmpty { path: out.to_path_buf() });
     }
-    let images = out.join("images");
+    let staging = staging_dir(out).map_err(|e| file_error(out, e))?;
+    let written = write_dataset(&staging, &photos, &first, focal_px, &copy)
+        .and_then(|()| std::fs::rename(&staging, out).map_err(|e| file_error(out, e)));
+    if let Err(e) = written {
+        // Best effort: the error that matters is the one returned.
+        let _ = std::fs::remove_dir_all(&staging);
+        return Err(e);
+    }
+    Ok(Imported { frames: photos.len(), skipped, focal_px, origin: first.geodetic })
+}
+
+/// A new, empty hidden folder beside `out` (its parent created if missing).
+fn staging_dir(out: &Path) -> std::io::Result<PathBuf> {
+    let name = out.file_name().ok_or_else(|| std::io::Error::other("the output folder has no name"))?;
+    let staging = out.with_file_name(format!(".{}.importing-{}", name.to_string_lossy(), std::process::id()));
+    if staging.exists() {
+        std::fs::remove_dir_all(&staging)?;
+    }
+    std::fs::create_dir_all(&staging)?;
+    Ok(staging)
+}
+
+/// Writes `images/` and `transforms.json` into `dir`.
+fn write_dataset(
+    dir: &Path,
+    photos: &[(PathBuf, PhotoPose)],
+    first: &PhotoPose,
+    focal_px: f64,
+    copy: &impl Fn(&Path, &Path) -> std::io::Result<()>,
+) -> Result<(), PhotoError> {
+    let file_error =
+        |path: &Path, e: std::io::Error| PhotoError::File { path: path.to_path_buf(), message: e.to_string() };
+    let images = dir.join("images");
     std::fs::create_dir_all(&images).map_err(|e| file_error(&images, e))?;
     let frame = LocalFrame::new(first.geodetic);
     let mut frames = Vec::new();
-    for (path, photo) in &photos {
+    for (path, photo) in photos {
         let target = images.join(&photo.file_name);
-        std::fs::copy(path, &target).map_err(|e| file_error(path, e))?;
+        copy(path, &target).map_err(|e| file_error(path, e))?;
         let geodetic = photo.geodetic;
         frames.push(json!({
             "file_path": format!("images/{}", photo.file_name),
@@ -324,9 +369,9 @@ pub fn import(photos_dir: &Path, out: &Path, focal_px: Option<f64>) -> Result<Im
     });
     let mut text = serde_json::to_vec_pretty(&transforms).unwrap_or_default();
     text.push(b'\n');
-    crate::fs_atomic::write(&out.join("transforms.json"), &text)
-        .map_err(|e| PhotoError::File { path: out.join("transforms.json"), message: e.to_string() })?;
-    Ok(Imported { frames: photos.len(), skipped, focal_px, origin: first.geodetic })
+    crate::fs_atomic::write(&dir.join("transforms.json"), &text)
+        .map_err(|e| PhotoError::File { path: dir.join("transforms.json"), message: e.to_string() })?;
+    Ok(())
 }
 
 #[cfg(test)]
@@ -372,6 +417,34 @@ mod tests {
         assert!((focal_px_of_35mm(20.0, 4000, 3000) - 2222.2).abs() < 0.1);
         assert_eq!(focal_px_of_35mm(20.0, 4000, 2250), focal_px_of_35mm(20.0, 4000, 3000));
         assert_eq!(focal_px_of_35mm(20.0, 3000, 4000), focal_px_of_35mm(20.0, 4000, 3000));
+    }
+
+    #[test]
+    fn a_copy_failing_part_way_leaves_no_dataset_and_no_staging_folder_behind() {
+        let photos = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/drone-brighton-beach/images");
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("capture");
+        let copied = std::cell::Cell::new(0);
+        let error = import_with(&photos, &out, None, |from, to| {
+            copied.set(copied.get() + 1);
+            if copied.get() == 3 {
+                Err(std::io::Error::other("disk full"))
+            } else {
+                std::fs::copy(from, to).map(|_| ())
+            }
+        })
+        .unwrap_err();
+        let message = error.to_string();
+        assert!(message.contains("DJI_0020.JPG") && message.contains("disk full"), "{message}");
+        assert!(!out.exists(), "no half dataset");
+        let left: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+        assert!(left.is_empty(), "left behind: {left:?}");
+        // Into an existing empty folder, the same import completes.
+        std::fs::create_dir(&out).unwrap();
+        let imported = import_with(&photos, &out, None, |_, to| std::fs::write(to, b"jpeg")).unwrap();
+        assert_eq!(imported.frames, 18);
+        assert!(out.join("transforms.json").is_file() && out.join("images/DJI_0035.JPG").is_file());
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1, "only the dataset");
     }
 
     #[test]
