@@ -15,6 +15,7 @@ mod plan;
 mod reconstruct;
 mod record;
 mod refine;
+mod render;
 mod replay;
 mod status;
 mod store;
@@ -51,6 +52,8 @@ enum Command {
     Refine(refine::RefineArgs),
     /// Turn another drone's geotagged photos (EXIF GPS, DJI XMP attitude) into a capture dataset.
     ImportPhotos(import_photos::ImportPhotosArgs),
+    /// Draw a point cloud from four sides (front, side, top, oblique) as PNG pictures.
+    Render(render::RenderArgs),
     /// Read a MAVLink recording (.tlog) and print its census: messages, rates, vehicle, mission as flown.
     Replay(replay::ReplayArgs),
     /// Upload a mission (.plan, plan.json or .waypoints) with its fence and rally points, and verify it by reading it back.
@@ -103,6 +106,7 @@ impl Cli {
             Command::Reconstruct(args) => reconstruct::run(&args),
             Command::Refine(args) => refine::run(&args),
             Command::ImportPhotos(args) => import_photos::run(&args),
+            Command::Render(args) => render::run(&args),
             Command::Replay(args) => replay::run(&args),
             Command::Upload(args) => upload::run_upload(&args),
             Command::Download(args) => upload::run_download(&args),

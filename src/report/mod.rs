@@ -29,6 +29,7 @@
 pub mod colour;
 pub mod histogram;
 pub mod html;
+pub mod preview;
 pub mod raster;
 
 use serde_json::{Value, json};
