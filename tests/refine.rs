@@ -15,6 +15,16 @@ use twinspect::refine::{self, RefineOptions, bundle::PriorSigma, evaluate::compa
 use twinspect_sim::world::synthetic::{self, NavigationError};
 use twinspect_sim::world::{CameraIntrinsics, Scene, Variant};
 
+/// Runs the binary quietly with `args`.
+fn twinspect(args: &[&str]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_twinspect")).arg("--quiet").args(args).output().unwrap()
+}
+
+/// A temporary path as a command-line argument (tempfile's are UTF-8 here).
+fn arg(path: &Path) -> &str {
+    path.to_str().unwrap()
+}
+
 /// Renders `views` true-pose frames of the tower into `dir` with degraded
 /// poses in transforms.json (a shared GNSS bias of 0.4 m, `noise_m` per
 /// axis, `noise_deg` of attitude); returns the true camera-from-world poses.
@@ -157,14 +167,8 @@ fn the_refine_command_writes_a_refined_copy_and_leaves_the_capture_untouched() {
     degraded_capture(48, 320, 240, &capture, 0.2, 0.5);
     let original = std::fs::read_to_string(capture.join("transforms.json")).unwrap();
     let out = dir.path().join("refined");
-    let output = std::process::Command::new(env!("CARGO_BIN_EXE_twinspect"))
-        .args(["--quiet", "refine"])
-        .arg(&capture)
-        .arg("--out")
-        .arg(&out)
-        .args(["--prior-horizontal-m", "0.2", "--prior-vertical-m", "0.2", "--prior-attitude-deg", "0.5"])
-        .output()
-        .unwrap();
+    let priors = ["--prior-horizontal-m", "0.2", "--prior-vertical-m", "0.2", "--prior-attitude-deg", "0.5"];
+    let output = twinspect(&[&["refine", arg(&capture), "--out", arg(&out)][..], &priors].concat());
     let stdout = String::from_utf8_lossy(&output.stdout);
     assert!(output.status.success(), "{stdout}{}", String::from_utf8_lossy(&output.stderr));
     assert!(stdout.contains("frames refined") && stdout.contains("reprojection median"), "{stdout}");
@@ -178,11 +182,7 @@ fn the_refine_command_writes_a_refined_copy_and_leaves_the_capture_untouched() {
     // A folder with no transforms.json: a clear error naming it, nothing written.
     let empty = dir.path().join("empty");
     std::fs::create_dir(&empty).unwrap();
-    let output = std::process::Command::new(env!("CARGO_BIN_EXE_twinspect"))
-        .args(["--quiet", "refine"])
-        .arg(&empty)
-        .output()
-        .unwrap();
+    let output = twinspect(&["refine", arg(&empty)]);
     assert!(!output.status.success());
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert!(stderr.contains("transforms.json"), "{stderr}");
@@ -196,15 +196,10 @@ fn reconstruct_with_refine_first_refines_the_capture_in_place_with_the_given_pri
     degraded_capture(48, 320, 240, &capture, 0.2, 0.5);
     let original = std::fs::read_to_string(capture.join("transforms.json")).unwrap();
     let cloud = dir.path().join("cloud.ply");
-    let output = std::process::Command::new(env!("CARGO_BIN_EXE_twinspect"))
-        .args(["--quiet", "reconstruct"])
-        .arg(&capture)
-        .arg("--out")
-        .arg(&cloud)
-        .args(["--preset", "fast", "--refine", "--prior-horizontal-m", "0.2", "--prior-vertical-m", "0.2"])
-        .args(["--prior-attitude-deg", "0.5"])
-        .output()
-        .unwrap();
+    let priors = ["--prior-horizontal-m", "0.2", "--prior-vertical-m", "0.2", "--prior-attitude-deg", "0.5"];
+    let output = twinspect(
+        &[&["reconstruct", arg(&capture), "--out", arg(&cloud), "--preset", "fast", "--refine"][..], &priors].concat(),
+    );
     assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
     assert_eq!(std::fs::read_to_string(capture.join("transforms.prior.json")).unwrap(), original);
     let report: Value = serde_json::from_str(&std::fs::read_to_string(capture.join("refine.json")).unwrap()).unwrap();
@@ -225,13 +220,8 @@ fn a_focal_length_written_four_percent_long_is_refined_back_with_the_poses_and_w
     transforms["fl_x"] = (true_focal_px * 1.04).into();
     transforms["fl_y"] = (transforms["fl_y"].as_f64().unwrap() * 1.04).into();
     std::fs::write(&path, transforms.to_string()).unwrap();
-    let output = std::process::Command::new(env!("CARGO_BIN_EXE_twinspect"))
-        .args(["--quiet", "refine"])
-        .arg(&capture)
-        .args(["--prior-horizontal-m", "0.02", "--prior-vertical-m", "0.02", "--prior-attitude-deg", "0.1"])
-        .args(["--intrinsics", "focal"])
-        .output()
-        .unwrap();
+    let priors = ["--prior-horizontal-m", "0.02", "--prior-vertical-m", "0.02", "--prior-attitude-deg", "0.1"];
+    let output = twinspect(&[&["refine", arg(&capture), "--intrinsics", "focal"][..], &priors].concat());
     assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
     let refined: Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
     let written_px = refined["fl_x"].as_f64().unwrap();
@@ -255,13 +245,7 @@ fn the_brighton_beach_dji_photos_import_as_a_dataset_with_their_gps_and_gimbal_a
     let photos = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/drone-brighton-beach/images");
     let dir = tempfile::tempdir().unwrap();
     let capture = dir.path().join("capture");
-    let output = std::process::Command::new(env!("CARGO_BIN_EXE_twinspect"))
-        .args(["--quiet", "import-photos"])
-        .arg(&photos)
-        .arg("--out")
-        .arg(&capture)
-        .output()
-        .unwrap();
+    let output = twinspect(&["import-photos", arg(&photos), "--out", arg(&capture)]);
     let stdout = String::from_utf8_lossy(&output.stdout);
     assert!(output.status.success(), "{stdout}{}", String::from_utf8_lossy(&output.stderr));
     assert!(stdout.contains("18 photos imported (0 skipped)"), "{stdout}");

@@ -256,8 +256,6 @@ fn import_with(
     focal_px: Option<f64>,
     copy: impl Fn(&Path, &Path) -> std::io::Result<()>,
 ) -> Result<Imported, PhotoError> {
-    let file_error =
-        |path: &Path, e: std::io::Error| PhotoError::File { path: path.to_path_buf(), message: e.to_string() };
     let mut paths: Vec<PathBuf> = std::fs::read_dir(photos_dir)
         .map_err(|e| file_error(photos_dir, e))?
         .filter_map(|entry| entry.ok().map(|e| e.path()))
@@ -318,6 +316,10 @@ fn import_with(
     Ok(Imported { frames: photos.len(), skipped, focal_px, origin: first.geodetic })
 }
 
+fn file_error(path: &Path, e: std::io::Error) -> PhotoError {
+    PhotoError::File { path: path.to_path_buf(), message: e.to_string() }
+}
+
 /// A new, empty hidden folder beside `out` (its parent created if missing).
 fn staging_dir(out: &Path) -> std::io::Result<PathBuf> {
     let name = out.file_name().ok_or_else(|| std::io::Error::other("the output folder has no name"))?;
@@ -337,8 +339,6 @@ fn write_dataset(
     focal_px: f64,
     copy: &impl Fn(&Path, &Path) -> std::io::Result<()>,
 ) -> Result<(), PhotoError> {
-    let file_error =
-        |path: &Path, e: std::io::Error| PhotoError::File { path: path.to_path_buf(), message: e.to_string() };
     let images = dir.join("images");
     std::fs::create_dir_all(&images).map_err(|e| file_error(&images, e))?;
     let frame = LocalFrame::new(first.geodetic);
@@ -369,8 +369,9 @@ fn write_dataset(
     });
     let mut text = serde_json::to_vec_pretty(&transforms).unwrap_or_default();
     text.push(b'\n');
-    crate::fs_atomic::write(&dir.join("transforms.json"), &text)
-        .map_err(|e| PhotoError::File { path: dir.join("transforms.json"), message: e.to_string() })?;
+    let transforms_path = dir.join("transforms.json");
+    crate::fs_atomic::write(&transforms_path, &text)
+        .map_err(|e| PhotoError::File { path: transforms_path.clone(), message: e.to_string() })?;
     Ok(())
 }
 
