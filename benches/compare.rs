@@ -2,7 +2,10 @@
 //! the comparison issue, and the data the side-by-side run with Open3D
 //! (`benches/compare-vs-open3d.sh`) reads.
 //!
-//! `cargo bench --bench compare [-- --sizes 100000,1000000] [--generate-only] [--no-real] [--shared DIR]`
+//! `cargo bench --bench compare [-- --sizes 100000,1000000] [--generate-only] [--no-real] [--exact-planes] [--shared DIR]`
+//!
+//! `--exact-planes` adds a row per size compared with the centred plane
+//! fitted for every point (`CompareParams::exact_planes`), beside the default.
 //!
 //! * **Synthetic anchor**: the 10 m lattice tower of `compare::synthetic`
 //!   sampled twice (σ = 2 cm, 0.2 % outliers; a cut arm, a swung hammer, a
@@ -46,6 +49,8 @@ struct Options {
     real: bool,
     /// The project's shared data folder (default `../shared/data` beside the repository).
     shared: PathBuf,
+    /// Also compare with the centred plane fitted for every point.
+    exact_planes: bool,
 }
 
 fn options() -> Result<Options> {
@@ -58,6 +63,7 @@ fn options() -> Result<Options> {
         generate_only: false,
         real: true,
         shared: Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data"),
+        exact_planes: false,
     };
     let mut args = std::env::args().skip(1);
     while let Some(arg) = args.next() {
@@ -70,6 +76,7 @@ fn options() -> Result<Options> {
             "--shared" => options.shared = PathBuf::from(args.next().ok_or("--shared needs a folder")?),
             "--generate-only" => options.generate_only = true,
             "--no-real" => options.real = false,
+            "--exact-planes" => options.exact_planes = true,
             // cargo bench passes --bench to harness = false targets.
             "--bench" => {}
             other => return Err(format!("unknown argument {other}").into()),
@@ -190,14 +197,15 @@ struct Row {
     defects: String,
 }
 
-fn run_case(case: &Case, initial: InitialGuess, estimate_scale: bool) -> Result<Row> {
+fn run_case(case: &Case, initial: InitialGuess, estimate_scale: bool, exact_planes: bool) -> Result<Row> {
     let config = RegistrationConfig { initial, estimate_scale, ..RegistrationConfig::default() };
     let (started, cpu) = (Instant::now(), cpu_s());
     let registration = registration::register(&case.reference, &case.current, &config)?;
     let (register_s, register_cpu_s) = (started.elapsed().as_secs_f64(), cpu_s() - cpu);
     let (started, cpu) = (Instant::now(), cpu_s());
     let aligned = case.current.transformed(&registration.reference_from_current);
-    let comparison = compare::compare(&case.reference, &aligned, &CompareParams::default())?;
+    let params = CompareParams { exact_planes, ..CompareParams::default() };
+    let comparison = compare::compare(&case.reference, &aligned, &params)?;
     let (compare_s, compare_cpu_s) = (started.elapsed().as_secs_f64(), cpu_s() - cpu);
     let metrics = compare::metrics::evaluate(
         &comparison,
@@ -212,7 +220,7 @@ fn run_case(case: &Case, initial: InitialGuess, estimate_scale: bool) -> Result<
     let mut kinds: Vec<&str> = comparison.defects.iter().map(|d| d.kind.name()).collect();
     kinds.sort_unstable();
     Ok(Row {
-        name: case.name.clone(),
+        name: if exact_planes { format!("{} exact", case.name) } else { case.name.clone() },
         points: case.reference.len() + case.current.len(),
         register_s,
         compare_s,
@@ -343,7 +351,8 @@ fn brighton(case: &Case, center: &Point3<f64>) -> Result<()> {
     let register_s = started.elapsed().as_secs_f64();
     let started = Instant::now();
     let aligned = case.current.transformed(&registration.reference_from_current);
-    let comparison = compare::compare(&case.reference, &aligned, &CompareParams::default())?;
+    let params = CompareParams::default();
+    let comparison = compare::compare(&case.reference, &aligned, &params)?;
     let compare_s = started.elapsed().as_secs_f64();
     let (rotation_deg, translation_m, _) =
         errors(&registration.reference_from_current, &case.current_from_reference.inverse());
@@ -380,7 +389,10 @@ fn main() -> Result<()> {
         write_case(&case, Some(NOISE_SIGMA_M), &format!(",\n  \"truth_tolerance_m\": {TRUTH_TOLERANCE_M}"))?;
         println!("generated {} in {generate_s:.2} s → {}", case.name, case.dir.display());
         if !options.generate_only {
-            rows.push(run_case(&case, InitialGuess::Auto, true)?);
+            rows.push(run_case(&case, InitialGuess::Auto, true, false)?);
+            if options.exact_planes {
+                rows.push(run_case(&case, InitialGuess::Auto, true, true)?);
+            }
         }
     }
     if !rows.is_empty() {

@@ -125,17 +125,69 @@ pub fn neighbour_grid(positions: &[Point3<f64>], index: &SpatialIndex, k: usize)
     (mean_block <= GRID_MAX_BLOCK_PER_K * k as f64).then_some(grid)
 }
 
+/// Which queries get the second, centred plane fit of [`measure`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum SecondFit {
+    /// Every query: the measurement of the module doc.
+    Always,
+    /// Only the queries that the first plane (the k neighbours of the
+    /// nearest point) does not clearly call matched. A query whose nearest
+    /// point is within T_n and whose first-plane distance is at most
+    /// [`CLEARLY_MATCHED`] of its threshold max(T_n, m · r₀) keeps the
+    /// first plane. The first plane sits up to ~1σ toward the query (see
+    /// [`measure`]), so it reads |d_n| low by up to ~1σ; at the default
+    /// T_n = 4σ the margin of 2σ keeps such queries under the threshold
+    /// that the centred plane would give. The nearest-point condition
+    /// catches the other failure: beside a dent's rim the first plane can
+    /// tilt through the query while the nearest point lies well off to
+    /// the side (without it, recall on the 1M lattice anchor fell from
+    /// 0.950 to 0.945). About nine queries in ten skip the second k-nearest
+    /// search and eigen-solve.
+    UnlessClearlyMatched {
+        /// T_n, metres.
+        normal_m: f64,
+        /// m of the roughness bar m · r.
+        roughness_multiplier: f64,
+    },
+}
+
+/// The fraction of its threshold below which a first-plane distance is
+/// clearly matched (see [`SecondFit::UnlessClearlyMatched`]).
+pub const CLEARLY_MATCHED: f64 = 0.5;
+
+impl SecondFit {
+    fn skips(&self, nearest_m: f64, first: &LocalPlane) -> bool {
+        match *self {
+            SecondFit::Always => false,
+            SecondFit::UnlessClearlyMatched { normal_m, roughness_multiplier } => {
+                nearest_m <= normal_m
+                    && first.signed_distance_m.abs()
+                        <= CLEARLY_MATCHED * normal_m.max(roughness_multiplier * first.roughness_m)
+            }
+        }
+    }
+}
+
 /// Measures every query against the other cloud, in parallel, in query
 /// order. `k` ≥ 3 neighbours fit each plane; nothing farther than `cap_m`
 /// is searched for the nearest.
-pub fn measure_all(queries: &[Point3<f64>], other: &Other, k: usize, cap_m: f64) -> Vec<PointDistance> {
+pub fn measure_all(
+    queries: &[Point3<f64>],
+    other: &Other,
+    k: usize,
+    cap_m: f64,
+    second_fit: SecondFit,
+) -> Vec<PointDistance> {
     // Queries run in Morton (Z-curve) order so that consecutive queries
     // walk the same branches of the tree and stay in cache: on shuffled
     // input this is several times faster at 1M points. Results go back to
     // query order.
     let order = morton_order(queries);
-    let measured: Vec<PointDistance> =
-        order.par_iter().with_min_len(GRAIN).map(|&i| measure(&queries[i as usize], other, k, cap_m)).collect();
+    let measured: Vec<PointDistance> = order
+        .par_iter()
+        .with_min_len(GRAIN)
+        .map(|&i| measure(&queries[i as usize], other, k, cap_m, second_fit))
+        .collect();
     let mut out = vec![PointDistance { nearest: None, plane: None }; queries.len()];
     for (&i, d) in order.iter().zip(measured) {
         out[i as usize] = d;
@@ -174,7 +226,7 @@ pub fn morton_order(points: &[Point3<f64>]) -> Vec<u32> {
 }
 
 /// Measures one query (see [`measure_all`]).
-pub fn measure(q: &Point3<f64>, other: &Other, k: usize, cap_m: f64) -> PointDistance {
+pub fn measure(q: &Point3<f64>, other: &Other, k: usize, cap_m: f64, second_fit: SecondFit) -> PointDistance {
     let other_positions = other.positions;
     let Some(nearest) = other.index.nearest_within(q, cap_m) else {
         return PointDistance { nearest: None, plane: None };
@@ -189,17 +241,28 @@ pub fn measure(q: &Point3<f64>, other: &Other, k: usize, cap_m: f64) -> PointDis
     // it), and fit the plane that is used to the k neighbours of p₀. Both
     // centres are on the surface, so both queries stay cheap.
     let foot = &other_positions[nearest.index];
-    let first = other.k_nearest(foot, k);
-    let plane = fit_plane(first.iter().map(|n| &other_positions[n.index])).and_then(|(c0, n0, _)| {
+    let plane = local_plane(q, other, &other.k_nearest(foot, k)).and_then(|(first, n0, c0)| {
+        if second_fit.skips(nearest.distance_m(), &first) {
+            return Some(first);
+        }
         let projected = q - n0 * n0.dot(&(q - c0));
-        let neighbours = other.k_nearest(&projected, k);
-        let radius_m = neighbours.last().map_or(0.0, |n| n.distance_m());
-        fit_plane(neighbours.iter().map(|n| &other_positions[n.index])).map(|(centroid, normal, rms)| {
-            let normal = orient(normal, other.normals.map(|ns| neighbours.iter().map(|n| &ns[n.index])));
-            LocalPlane { signed_distance_m: normal.dot(&(q - centroid)), roughness_m: rms, radius_m }
-        })
+        local_plane(q, other, &other.k_nearest(&projected, k)).map(|(plane, _, _)| plane)
     });
     PointDistance { nearest: Some((nearest.distance_m(), nearest.index as u32)), plane }
+}
+
+/// The plane through `neighbours` (of the other cloud) as seen from `q`,
+/// with its raw normal and centroid.
+fn local_plane(
+    q: &Point3<f64>,
+    other: &Other,
+    neighbours: &[Neighbour],
+) -> Option<(LocalPlane, Vector3<f64>, Point3<f64>)> {
+    let radius_m = neighbours.last().map_or(0.0, |n| n.distance_m());
+    let (centroid, normal, rms) = fit_plane(neighbours.iter().map(|n| &other.positions[n.index]))?;
+    let oriented = orient(normal, other.normals.map(|ns| neighbours.iter().map(|n| &ns[n.index])));
+    let plane = LocalPlane { signed_distance_m: oriented.dot(&(q - centroid)), roughness_m: rms, radius_m };
+    Some((plane, normal, centroid))
 }
 
 /// The least-squares plane through `points`: (centroid, unit normal, RMS
@@ -253,8 +316,14 @@ mod tests {
         let grid = neighbour_grid(&surface, &index, 12).expect("an even surface gets a grid");
         let queries: Vec<Point3<f64>> =
             (0..3_000).map(|_| Point3::new(rng.uniform(), rng.uniform(), 0.05 * rng.gaussian())).collect();
-        let tree = measure_all(&queries, &tree_only(&surface, None, &index), 12, 0.2);
-        let fast = measure_all(&queries, &Other { grid: Some(&grid), ..tree_only(&surface, None, &index) }, 12, 0.2);
+        let tree = measure_all(&queries, &tree_only(&surface, None, &index), 12, 0.2, SecondFit::Always);
+        let fast = measure_all(
+            &queries,
+            &Other { grid: Some(&grid), ..tree_only(&surface, None, &index) },
+            12,
+            0.2,
+            SecondFit::Always,
+        );
         for (a, b) in tree.iter().zip(&fast) {
             let (pa, pb) = (a.plane.unwrap(), b.plane.unwrap());
             assert_eq!(a.nearest, b.nearest);
@@ -272,7 +341,7 @@ mod tests {
         let plane = grid(50, 0.01, 0.0);
         let index = SpatialIndex::new(&plane).unwrap();
         let q = Point3::new(0.253, 0.247, 0.03);
-        let d = measure(&q, &tree_only(&plane, None, &index), 12, 0.5);
+        let d = measure(&q, &tree_only(&plane, None, &index), 12, 0.5, SecondFit::Always);
         let p = d.plane.unwrap();
         assert!((p.signed_distance_m - 0.03).abs() < 1e-9, "{p:?}");
         assert!(p.roughness_m < 1e-9);
@@ -285,7 +354,7 @@ mod tests {
     fn nothing_within_the_cap_gives_no_neighbour_and_no_plane() {
         let plane = grid(20, 0.01, 0.0);
         let index = SpatialIndex::new(&plane).unwrap();
-        let d = measure(&Point3::new(0.1, 0.1, 1.0), &tree_only(&plane, None, &index), 12, 0.2);
+        let d = measure(&Point3::new(0.1, 0.1, 1.0), &tree_only(&plane, None, &index), 12, 0.2, SecondFit::Always);
         assert_eq!(d, PointDistance { nearest: None, plane: None });
         assert_eq!(d.nearest_m(0.2), 0.2);
     }
@@ -296,7 +365,7 @@ mod tests {
         let index = SpatialIndex::new(&plane).unwrap();
         let down = vec![-Vector3::z(); plane.len()];
         let q = Point3::new(0.1, 0.1, 0.02);
-        let d = measure(&q, &tree_only(&plane, Some(&down), &index), 8, 0.5);
+        let d = measure(&q, &tree_only(&plane, Some(&down), &index), 8, 0.5, SecondFit::Always);
         assert!((d.plane.unwrap().signed_distance_m + 0.02).abs() < 1e-9);
     }
 

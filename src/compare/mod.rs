@@ -6,9 +6,14 @@
 //! 1. [`distance`] — per point, both ways, in parallel: the bounded
 //!    nearest-neighbour distance to the other cloud and the signed distance
 //!    to the other cloud's local plane with its roughness (M3C2-style).
+//!    The noise is first estimated on an evenly spread sample of each cloud
+//!    (8192 points) measured in full; with the thresholds it gives, the full
+//!    pass fits the second, centred plane only where the first plane does
+//!    not clearly call a point matched ([`distance::SecondFit`]), which
+//!    saves about four tenths of the time and changes no label in tests.
 //! 2. [`threshold`] — the change threshold from the noise of the bulk
-//!    (median/MAD of the plane residuals, a multiplier and a spacing floor)
-//!    or given explicitly, reported as a [`Threshold`].
+//!    (median/MAD of the plane residuals on that sample, a multiplier and a
+//!    spacing floor) or given explicitly, reported as a [`Threshold`].
 //! 3. Labelling (here): a point is *over threshold* when
 //!
 //!    d_nn > T_nn   (nothing of the other cloud nearby: missing or added)
@@ -138,6 +143,12 @@ pub struct CompareParams {
     /// 4: a defect must be several times larger across than it is deep at
     /// the detection limit).
     pub min_defect_side_thresholds: f64,
+    /// Fit the centred plane (the second fit of [`distance::measure`]) for
+    /// every point, not only for the points that the first plane does not
+    /// clearly call matched (default `false`). Labels and defects agree
+    /// either way (tested); the matched points' reported deviations then
+    /// all come from the centred plane, at about 1.7× the time.
+    pub exact_planes: bool,
 }
 
 impl Default for CompareParams {
@@ -151,6 +162,7 @@ impl Default for CompareParams {
             min_defect_points: 20,
             min_defect_area_m2: None,
             min_defect_side_thresholds: 4.0,
+            exact_planes: false,
         }
     }
 }
@@ -287,13 +299,6 @@ pub fn compare(
     );
     let spacing_m = ref_spacing.max(cur_spacing);
 
-    // Preliminary noise from a sample, searched without a useful cap (the
-    // union's diagonal), to set the cap of the full pass.
-    let diagonal_m = union_diagonal_m(reference, current).max(f64::MIN_POSITIVE);
-    let sample_ref: Vec<Point3<f64>> =
-        threshold::sample_indices(ref_pos.len(), threshold::SAMPLE_POINTS).map(|i| ref_pos[i]).collect();
-    let sample_cur: Vec<Point3<f64>> =
-        threshold::sample_indices(cur_pos.len(), threshold::SAMPLE_POINTS).map(|i| cur_pos[i]).collect();
     // Neighbour grids in front of the trees for the plane fits' k-nearest
     // queries where they pay (a fast path only: the results are the tree's).
     let (ref_grid, cur_grid) = rayon::join(
@@ -304,30 +309,35 @@ pub fn compare(
         distance::Other { positions: ref_pos, normals: ref_normals, index: &ref_index, grid: ref_grid.as_ref() };
     let current_side =
         distance::Other { positions: cur_pos, normals: cur_normals, index: &cur_index, grid: cur_grid.as_ref() };
-    let pre_ref = distance::measure_all(&sample_ref, &current_side, k, diagonal_m);
-    let pre_cur = distance::measure_all(&sample_cur, &reference_side, k, diagonal_m);
-    let sigma0 = noise_sigma_m(&pre_ref, &pre_cur);
-    let mut cap_m = params.threshold.resolve(sigma0, spacing_m).search_cap_m;
 
-    // The full pass, both ways; repeated once with a wider cap if the noise
-    // of the whole turns out larger than the sample's.
-    let mut attempt = 0;
-    let (ref_d, cur_d, threshold) = loop {
-        let (ref_d, cur_d) = rayon::join(
-            || distance::measure_all(ref_pos, &current_side, k, cap_m),
-            || distance::measure_all(cur_pos, &reference_side, k, cap_m),
-        );
-        let sigma = noise_sigma_m(&ref_d, &cur_d);
-        let mut t = params.threshold.resolve(sigma, spacing_m);
-        attempt += 1;
-        if t.gap_m <= cap_m || attempt == 2 {
-            t.search_cap_m = cap_m;
-            break (ref_d, cur_d, t);
-        }
-        cap_m = t.search_cap_m;
+    // The noise, and with it the thresholds and the search cap, from an
+    // evenly spread sample of both clouds measured in full (both plane
+    // fits) and without a useful cap (the union's diagonal): the full pass
+    // needs the thresholds to know which points are clearly matched.
+    let diagonal_m = union_diagonal_m(reference, current).max(f64::MIN_POSITIVE);
+    let sample = |positions: &[Point3<f64>]| -> Vec<Point3<f64>> {
+        threshold::sample_indices(positions.len(), NOISE_SAMPLE_POINTS).map(|i| positions[i]).collect()
     };
+    let (sample_ref, sample_cur) = (sample(ref_pos), sample(cur_pos));
+    let always = distance::SecondFit::Always;
+    let (pre_ref, pre_cur) = rayon::join(
+        || distance::measure_all(&sample_ref, &current_side, k, diagonal_m, always),
+        || distance::measure_all(&sample_cur, &reference_side, k, diagonal_m, always),
+    );
+    let threshold = params.threshold.resolve(noise_sigma_m(&pre_ref, &pre_cur), spacing_m);
 
     let m = params.threshold.multiplier;
+    let second_fit = if params.exact_planes {
+        always
+    } else {
+        distance::SecondFit::UnlessClearlyMatched { normal_m: threshold.normal_m, roughness_multiplier: m }
+    };
+    let cap_m = threshold.search_cap_m;
+    let (ref_d, cur_d) = rayon::join(
+        || distance::measure_all(ref_pos, &current_side, k, cap_m, second_fit),
+        || distance::measure_all(cur_pos, &reference_side, k, cap_m, second_fit),
+    );
+
     let label = |d: &[PointDistance]| -> (Vec<bool>, Vec<f64>) {
         d.par_iter().map(|d| (over_threshold(d, &threshold, m), deviation_m(d, &threshold))).unzip()
     };
@@ -392,6 +402,9 @@ pub fn compare(
 fn significant(defects: Vec<Defect>, min_area_m2: f64) -> Vec<Defect> {
     defects.into_iter().filter(|d| d.area_m2 >= min_area_m2).enumerate().map(|(id, d)| Defect { id, ..d }).collect()
 }
+
+/// Points of each cloud measured to estimate the noise.
+const NOISE_SAMPLE_POINTS: usize = threshold::SAMPLE_POINTS;
 
 /// Points a cloud needs: three fit a plane.
 const MIN_POINTS: usize = 3;

@@ -203,3 +203,33 @@ fn perfect_predictions_score_one_and_missed_regions_lower_recall() {
         .unwrap();
     assert_eq!((m.points.recall, m.points.precision, m.defects.recall), (0.0, 1.0, 0.0));
 }
+
+#[test]
+fn skipping_the_centred_plane_for_clearly_matched_points_keeps_the_labels_and_the_defects() {
+    let pair = generate(&SyntheticParams {
+        noise_sigma_m: 0.02,
+        points_per_cloud: 60_000,
+        truth_tolerance_m: 0.06,
+        ..Default::default()
+    });
+    let fast = compare(&pair.reference, &pair.current, &CompareParams::default()).unwrap();
+    let exact =
+        compare(&pair.reference, &pair.current, &CompareParams { exact_planes: true, ..Default::default() }).unwrap();
+    assert_eq!(fast.threshold, exact.threshold);
+    let differ = |a: &[bool], b: &[bool]| a.iter().zip(b).filter(|(x, y)| x != y).count();
+    for (side, a, b) in [("reference", &fast.reference, &exact.reference), ("current", &fast.current, &exact.current)] {
+        // The margin is 2σ against a bias of ~1σ: only points near edges,
+        // where the two planes differ most, may flip, a few in 10 000.
+        let flipped = differ(&a.over_threshold, &b.over_threshold);
+        assert!(flipped * 2_000 <= a.over_threshold.len(), "{side}: {flipped} labels differ");
+        let changed = b.changed.iter().filter(|&&c| c).count();
+        let moved = differ(&a.changed, &b.changed);
+        assert!(moved * 100 <= changed, "{side}: {moved} of {changed} changed points differ");
+        // The skip happened: most points kept the first plane's distance.
+        let kept_first = a.deviation_m.iter().zip(&b.deviation_m).filter(|(x, y)| x != y).count();
+        assert!(kept_first * 2 > a.deviation_m.len(), "{side}: only {kept_first} points skipped the second fit");
+    }
+    let kinds = |c: &Comparison| c.defects.iter().map(|d| d.kind).collect::<Vec<_>>();
+    assert_eq!(kinds(&fast), kinds(&exact), "fast:\n{}\nexact:\n{}", describe(&fast), describe(&exact));
+    assert_changes_found(&pair, &fast);
+}
