@@ -324,7 +324,7 @@ pub fn compare(
         || distance::measure_all(&sample_ref, &current_side, k, diagonal_m, always),
         || distance::measure_all(&sample_cur, &reference_side, k, diagonal_m, always),
     );
-    let threshold = params.threshold.resolve(noise_sigma_m(&pre_ref, &pre_cur), spacing_m);
+    let threshold = sampled_threshold(&params.threshold, &pre_ref, &pre_cur, spacing_m);
 
     let m = params.threshold.multiplier;
     let second_fit = if params.exact_planes {
@@ -342,9 +342,14 @@ pub fn compare(
         d.par_iter().map(|d| (over_threshold(d, &threshold, m), deviation_m(d, &threshold))).unzip()
     };
     let ((ref_over, ref_dev), (cur_over, cur_dev)) = rayon::join(|| label(&ref_d), || label(&cur_d));
-    // The density of each cloud, seen from the other cloud's k-NN balls.
-    let ref_area = area_per_point_m2(&cur_d, &cur_over, k);
-    let cur_area = area_per_point_m2(&ref_d, &ref_over, k);
+    // The density of each cloud, seen from the other cloud's k-NN balls
+    // around points on its surface: the sample's centred planes (a first
+    // plane's ball is centred on a point of the cloud, and its k-th
+    // neighbour is farther, by 6 % on the demo's dog).
+    let sample_over =
+        |d: &[PointDistance]| -> Vec<bool> { d.iter().map(|d| over_threshold(d, &threshold, m)).collect() };
+    let ref_area = area_per_point_m2(&pre_cur, &sample_over(&pre_cur), k);
+    let cur_area = area_per_point_m2(&pre_ref, &sample_over(&pre_ref), k);
 
     let eps_m = params.cluster_eps_m.unwrap_or(params.cluster_eps_spacings * spacing_m);
     let eps_m = if eps_m > 0.0 { eps_m } else { threshold.gap_m };
@@ -395,6 +400,37 @@ pub fn compare(
         current: finish(cur_d, cur_dev, cur_over, cur_id, cur_area),
         defects,
     })
+}
+
+/// The thresholds from the sample's measurements, as the full pass would
+/// see them: a point with no neighbour within the search cap counts as a
+/// large residual (it is changed), and the cap itself follows from the
+/// noise, so the cap is set from the uncapped noise, the noise estimated
+/// again with that cap, and the cap widened once if the noise grew past it.
+fn sampled_threshold(
+    params: &ThresholdParams,
+    sample_ref: &[PointDistance],
+    sample_cur: &[PointDistance],
+    spacing_m: f64,
+) -> Threshold {
+    let mut threshold = params.resolve(noise_sigma_m(sample_ref, sample_cur), spacing_m);
+    for _ in 0..2 {
+        let cap_m = threshold.search_cap_m;
+        let capped = |d: &[PointDistance]| -> Vec<PointDistance> {
+            d.iter()
+                .map(|d| match d.nearest {
+                    Some((nn, _)) if nn <= cap_m => *d,
+                    _ => PointDistance { nearest: None, plane: None },
+                })
+                .collect()
+        };
+        threshold = params.resolve(noise_sigma_m(&capped(sample_ref), &capped(sample_cur)), spacing_m);
+        if threshold.gap_m <= cap_m {
+            threshold.search_cap_m = cap_m;
+            break;
+        }
+    }
+    threshold
 }
 
 /// The defects covering at least `min_area_m2`, numbered again from 0 in

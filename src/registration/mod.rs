@@ -571,6 +571,37 @@ fn small_change(
         && scale < tolerance * config.convergence_scale
 }
 
+/// Point-to-plane refinement has settled when an iteration moves no point
+/// of the current cloud by more than this fraction of the kernel scale c
+/// (c = 3σ̂, so 3 % of the residuals' noise). On the demo's stereo models
+/// (σ̂ ≈ 5 mm, ~100k points) the refinement otherwise crept on by about
+/// 10⁻⁴ rad an iteration, a tenth of a millimetre at the model's ends,
+/// for all of its 30 iterations: statistically a real slide along a weakly
+/// constrained direction, but one that changes no distance the comparison
+/// measures.
+const SETTLED_MOTION_IN_SCALES: f64 = 0.01;
+
+/// The eight corners of the points' axis-aligned bounding box (all at the
+/// origin for no points).
+fn box_corners(points: &[Point3<f64>]) -> [Point3<f64>; 8] {
+    let first = points.first().copied().unwrap_or_else(Point3::origin);
+    let (lo, hi) = points.iter().fold((first, first), |(lo, hi), p| (lo.inf(p), hi.sup(p)));
+    std::array::from_fn(|i| {
+        Point3::new(
+            if i & 1 == 0 { lo.x } else { hi.x },
+            if i & 2 == 0 { lo.y } else { hi.y },
+            if i & 4 == 0 { lo.z } else { hi.z },
+        )
+    })
+}
+
+/// The farthest that any point of the box with these corners moves from
+/// `a` to `b`: p ↦ b p − a p is affine, so its length is convex and peaks
+/// at a corner.
+fn largest_motion_m(a: &Similarity3<f64>, b: &Similarity3<f64>, corners: &[Point3<f64>; 8]) -> f64 {
+    corners.iter().map(|c| (b * c - a * c).norm()).fold(0.0, f64::max)
+}
+
 /// Point-to-plane refinement (scale refined too when it is estimated).
 #[allow(clippy::too_many_arguments)]
 fn refine_point_to_plane(
@@ -586,6 +617,7 @@ fn refine_point_to_plane(
     let mut transform = start;
     let mut max_distance_m = max_distance_m;
     let mut kernel_scale_m = max_distance_m;
+    let corners = box_corners(current);
     for iteration in 0..config.point_to_plane_iterations {
         let moved: Vec<Point3<f64>> = current.par_iter().with_min_len(1024).map(|p| transform * p).collect();
         let found = index.nearest_within_batch(&moved, max_distance_m);
@@ -611,7 +643,8 @@ fn refine_point_to_plane(
             break;
         };
         let next = delta * transform;
-        let done = small_change(&transform, &next, voxel_size_m, config, 1.0);
+        let done = small_change(&transform, &next, voxel_size_m, config, 1.0)
+            || largest_motion_m(&transform, &next, &corners) < SETTLED_MOTION_IN_SCALES * scale;
         transform = next;
         // Keep the point-to-point bound: plane residuals ignore the
         // tangential offset between two independent samplings.
