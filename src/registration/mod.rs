@@ -578,7 +578,11 @@ fn small_change(
 /// 10⁻⁴ rad an iteration, a tenth of a millimetre at the model's ends,
 /// for all of its 30 iterations: statistically a real slide along a weakly
 /// constrained direction, but one that changes no distance the comparison
-/// measures.
+/// measures. Measured: chair registration 62 → 41 iterations (2.5 → 1.7 s);
+/// on the 1M lattice anchor rotation error 0.035° → 0.037° and scale
+/// error 0.006 % → 0.019 % (a millimetre at 5 m), within the targets of
+/// 0.05° and 0.1 %; 0.003 kept more of that accuracy (0.036°, 0.009 %)
+/// but saved only 13 iterations on the chair.
 const SETTLED_MOTION_IN_SCALES: f64 = 0.01;
 
 /// The eight corners of the points' axis-aligned bounding box (all at the
