@@ -141,8 +141,9 @@ pub enum SecondFit {
     /// catches the other failure: beside a dent's rim the first plane can
     /// tilt through the query while the nearest point lies well off to
     /// the side (without it, recall on the 1M lattice anchor fell from
-    /// 0.950 to 0.945). About nine queries in ten skip the second k-nearest
-    /// search and eigen-solve.
+    /// 0.950 to 0.945). The queries that skip save a k-nearest search and
+    /// an eigen-solve each: the comparison took 36–42 % less time on the
+    /// demo's stereo clouds and 18 % less on the 1M lattice anchor.
     UnlessClearlyMatched {
         /// T_n, metres.
         normal_m: f64,

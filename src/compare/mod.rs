@@ -10,7 +10,8 @@
 //!    (8192 points) measured in full; with the thresholds it gives, the full
 //!    pass fits the second, centred plane only where the first plane does
 //!    not clearly call a point matched ([`distance::SecondFit`]), which
-//!    saves about four tenths of the time and changes no label in tests.
+//!    saves 36–42 % of the time on the demo's stereo clouds (18 % on the 1M
+//!    lattice anchor) and keeps the labels and defects (tested).
 //! 2. [`threshold`] — the change threshold from the noise of the bulk
 //!    (median/MAD of the plane residuals on that sample, a multiplier and a
 //!    spacing floor) or given explicitly, reported as a [`Threshold`].
@@ -147,7 +148,7 @@ pub struct CompareParams {
     /// every point, not only for the points that the first plane does not
     /// clearly call matched (default `false`). Labels and defects agree
     /// either way (tested); the matched points' reported deviations then
-    /// all come from the centred plane, at about 1.7× the time.
+    /// all come from the centred plane, at up to 1.7× the time.
     pub exact_planes: bool,
 }
 
