@@ -498,12 +498,15 @@ fn deviation_m(d: &PointDistance, t: &Threshold) -> f64 {
     }
 }
 
-/// Median π r_k² / k over a sample of the unchanged queries: the area one
-/// point of the *queried* cloud covers (k points per disc of radius r_k).
+/// Median π r_k² / k over the unchanged queries (the noise sample's): the
+/// area one point of the *queried* cloud covers (k points per disc of
+/// radius r_k).
 fn area_per_point_m2(distances: &[PointDistance], over: &[bool], k: usize) -> f64 {
-    let mut areas: Vec<f64> = threshold::sample_indices(distances.len(), 4 * threshold::SAMPLE_POINTS)
-        .filter(|&i| !over[i])
-        .filter_map(|i| distances[i].plane.map(|p| std::f64::consts::PI * p.radius_m * p.radius_m / k as f64))
+    let mut areas: Vec<f64> = distances
+        .iter()
+        .zip(over)
+        .filter(|(_, over)| !**over)
+        .filter_map(|(d, _)| d.plane.map(|p| std::f64::consts::PI * p.radius_m * p.radius_m / k as f64))
         .collect();
     threshold::median(&mut areas).unwrap_or(0.0)
 }

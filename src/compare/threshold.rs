@@ -35,7 +35,7 @@ use rayon::prelude::*;
 
 use crate::cloud::SpatialIndex;
 
-/// Points sampled for spacing and preliminary noise estimates.
+/// Points sampled for the spacing and for the noise estimate (of each cloud).
 pub const SAMPLE_POINTS: usize = 8192;
 
 /// How the threshold was chosen.
