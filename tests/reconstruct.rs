@@ -55,6 +55,19 @@ fn multi_view_stereo_of_the_tower_lies_on_the_truth_mesh_and_covers_what_the_cam
     // issue's targets are measured by benches/reconstruct.rs at 320 × 240.
     assert!(score.accuracy_mean_m <= 0.007 * diagonal_m, "{score:?}");
     assert!(score.f_score >= 0.88, "{score:?}");
+
+    // The pixel footprint: the surface lies between the cameras and the
+    // structure's centre (fx = 180 px at 240 × 180).
+    let intrinsics = CameraIntrinsics::sim_at(240, 180);
+    let centre = bounds.min + 0.5 * (bounds.max - bounds.min);
+    let mut distances_m: Vec<f64> = synthetic::orbit_poses(&scene, &intrinsics, 36)
+        .iter()
+        .map(|pose| (Point3::from(pose.translation.vector) - centre).norm())
+        .collect();
+    distances_m.sort_by(f64::total_cmp);
+    let to_centre_m_px = distances_m[distances_m.len() / 2] / intrinsics.fx_px;
+    let footprint = result.pixel_footprint_m;
+    assert!(footprint < to_centre_m_px && footprint > 0.5 * to_centre_m_px, "{footprint} against {to_centre_m_px}");
 }
 
 #[test]

@@ -11,6 +11,7 @@
 pub mod bounds;
 pub mod evaluate;
 pub mod field;
+pub mod footprint;
 pub mod fusion;
 pub mod input;
 pub mod mvs;
@@ -114,6 +115,10 @@ pub struct Reconstruction {
     pub views: usize,
     /// Frames skipped, with reasons.
     pub skipped: Vec<(String, String)>,
+    /// Metres one pixel of the images (at the size reconstructed) covers on
+    /// the surface found, typically ([`footprint::pixel_footprint_m`]); 0
+    /// when no view sees the cloud.
+    pub pixel_footprint_m: f64,
     /// Seconds per stage.
     pub times: StageTimes,
 }
@@ -209,6 +214,22 @@ pub(crate) fn stereo_cloud(
     filter::remove_statistical_outliers(&fused, 16, 2.5).map(Some)
 }
 
+/// Pixel footprints per voxel edge of the final thinning: two points per
+/// footprint each way, the sampling that still resolves what the images do.
+pub const POINTS_PER_FOOTPRINT: f64 = 2.0;
+
+/// `cloud` thinned on a voxel grid of half its pixel footprint: every view
+/// adds its points where the views overlap, so from well-refined poses a surface seen by a dozen
+/// views holds several points per pixel footprint, and the extra ones add
+/// comparison time and no detail (the dog from refined poses: 2.8 mm
+/// spacing at a 14.6 mm footprint, 770k points).
+fn thinned_to_footprint(views: &[input::View], cloud: PointCloud) -> Result<PointCloud, CloudError> {
+    match footprint::pixel_footprint_m(views, &cloud.positions) {
+        Some(f) if f > 0.0 => crate::cloud::voxel::downsample(&cloud, f / POINTS_PER_FOOTPRINT),
+        _ => Ok(cloud),
+    }
+}
+
 /// Reconstructs the capture in `dir` with the `mvs` backend.
 pub fn reconstruct_mvs(
     dir: &Path,
@@ -230,10 +251,12 @@ pub fn reconstruct_mvs(
     let depth_s = started.elapsed().as_secs_f64();
     progress.stage("fusion", 1);
     let started = Instant::now();
-    let cloud = stereo_cloud(&capture.views, &maps, &bounds)?.ok_or(ReconstructError::Empty(path))?;
+    let fused = stereo_cloud(&capture.views, &maps, &bounds)?.ok_or(ReconstructError::Empty(path))?;
+    let cloud = thinned_to_footprint(&capture.views, fused)?;
     let fuse_s = started.elapsed().as_secs_f64();
     progress.advance();
     Ok(Reconstruction {
+        pixel_footprint_m: footprint::pixel_footprint_m(&capture.views, &cloud.positions).unwrap_or(0.0),
         cloud,
         bounds,
         views: capture.views.len(),

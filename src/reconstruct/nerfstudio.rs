@@ -379,6 +379,7 @@ pub fn reconstruct_nerfstudio(
         return Err(ReconstructError::Empty(path));
     }
     Ok(Reconstruction {
+        pixel_footprint_m: super::footprint::pixel_footprint_m(&capture.views, &cloud.positions).unwrap_or(0.0),
         cloud,
         bounds,
         views: capture.views.len(),

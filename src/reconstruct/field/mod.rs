@@ -199,6 +199,7 @@ pub fn reconstruct_field(
     let fuse_s = started.elapsed().as_secs_f64();
     Ok(FieldReconstruction {
         reconstruction: Reconstruction {
+            pixel_footprint_m: super::footprint::pixel_footprint_m(&views, &cloud.positions).unwrap_or(0.0),
             cloud,
             bounds,
             views: views.len(),
