@@ -101,6 +101,9 @@ pub struct CompareOptions {
     pub threshold_m: Option<f64>,
     /// Smallest defect area, m²; `None` derives it from the threshold.
     pub min_defect_area_m2: Option<f64>,
+    /// Least side of the derived smallest defect, metres (0: the threshold
+    /// alone): the smallest feature the models resolve sideways.
+    pub min_defect_side_m: f64,
     /// Estimate a scale factor (false: rigid alignment, the clouds share a scale).
     pub estimate_scale: bool,
     /// Start ICP at the identity instead of the coarse alignment (clouds already roughly aligned).
@@ -114,6 +117,7 @@ impl Default for CompareOptions {
         Self {
             threshold_m: None,
             min_defect_area_m2: None,
+            min_defect_side_m: 0.0,
             estimate_scale: true,
             start_at_identity: false,
             truth: None,
@@ -181,6 +185,7 @@ pub fn compare_files(
     let mut params = CompareParams::default();
     params.threshold.explicit_m = options.threshold_m;
     params.min_defect_area_m2 = options.min_defect_area_m2;
+    params.min_defect_side_m = options.min_defect_side_m;
     let comparison = compare::compare(&reference_cloud, &current_aligned, &params)?;
     let compare_s = started.elapsed().as_secs_f64();
 

@@ -34,6 +34,10 @@ pub struct CompareFlags {
     /// Smallest defect reported, m² (default: a square of four normal thresholds on a side).
     #[arg(long)]
     min_defect_area_m2: Option<f64>,
+    /// Smallest side of the default smallest defect, metres: what the models resolve sideways
+    /// (a few pixel footprints for reconstructions from images; default 0, the threshold alone).
+    #[arg(long, default_value_t = 0.0, conflicts_with = "min_defect_area_m2")]
+    min_defect_side_m: f64,
     /// Rigid alignment only (the clouds share a scale).
     #[arg(long)]
     no_scale: bool,
@@ -60,6 +64,7 @@ impl CompareFlags {
         CompareOptions {
             threshold_m: self.threshold_m,
             min_defect_area_m2: self.min_defect_area_m2,
+            min_defect_side_m: self.min_defect_side_m,
             estimate_scale: !self.no_scale,
             start_at_identity: self.aligned,
             truth,

@@ -28,7 +28,8 @@
 //! 5. [`defect`] — clusters named missing / added / displaced / deformed,
 //!    with centroid, oriented box, area and deviations. A defect must cover
 //!    at least the *significant area* — a square of a few normal thresholds
-//!    on a side, or an area given explicitly: smaller patches of a noisy
+//!    on a side (and at least of the smallest side the models resolve,
+//!    when the caller knows it), or an area given explicitly: smaller patches of a noisy
 //!    model (an MVS floater, a sliver that one capture saw and the other
 //!    did not) are indistinguishable from its noise. A point is *changed*
 //!    when it belongs to a defect; over-threshold strays that form no
@@ -144,6 +145,11 @@ pub struct CompareParams {
     /// 4: a defect must be several times larger across than it is deep at
     /// the detection limit).
     pub min_defect_side_thresholds: f64,
+    /// Least side of the automatic smallest defect, metres (default 0): the
+    /// smallest feature the models resolve sideways, which their depth
+    /// noise does not tell (a reconstruction's is a few pixel footprints,
+    /// `reconstruct::footprint`). Ignored when `min_defect_area_m2` is given.
+    pub min_defect_side_m: f64,
     /// Fit the centred plane (the second fit of [`distance::measure`]) for
     /// every point, not only for the points that the first plane does not
     /// clearly call matched (default `false`). Labels and defects agree
@@ -163,6 +169,7 @@ impl Default for CompareParams {
             min_defect_points: 20,
             min_defect_area_m2: None,
             min_defect_side_thresholds: 4.0,
+            min_defect_side_m: 0.0,
             exact_planes: false,
         }
     }
@@ -193,6 +200,12 @@ impl CompareParams {
             return Err(CompareError::InvalidParameter {
                 parameter: "min_defect_side_thresholds",
                 message: format!("{} is not a number ≥ 0", self.min_defect_side_thresholds),
+            });
+        }
+        if !(self.min_defect_side_m.is_finite() && self.min_defect_side_m >= 0.0) {
+            return Err(CompareError::InvalidParameter {
+                parameter: "min_defect_side_m",
+                message: format!("{} is not a length ≥ 0", self.min_defect_side_m),
             });
         }
         positive("cap multiplier", self.threshold.cap_multiplier)?;
@@ -373,8 +386,9 @@ pub fn compare(
         clusters: cur_clusters,
         area_per_point_m2: cur_area,
     };
-    let min_defect_area_m2 =
-        params.min_defect_area_m2.unwrap_or_else(|| (params.min_defect_side_thresholds * threshold.normal_m).powi(2));
+    let min_defect_area_m2 = params.min_defect_area_m2.unwrap_or_else(|| {
+        (params.min_defect_side_thresholds * threshold.normal_m).max(params.min_defect_side_m).powi(2)
+    });
     let defects = significant(defect::assemble(&ref_side, &cur_side, threshold.gap_m), min_defect_area_m2);
 
     let mut ref_id = vec![-1i32; ref_pos.len()];

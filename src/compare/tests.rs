@@ -233,3 +233,32 @@ fn skipping_the_centred_plane_for_clearly_matched_points_keeps_the_labels_and_th
     assert_eq!(kinds(&fast), kinds(&exact), "fast:\n{}\nexact:\n{}", describe(&fast), describe(&exact));
     assert_changes_found(&pair, &fast);
 }
+
+#[test]
+fn a_least_defect_side_drops_the_defects_smaller_than_its_square_and_keeps_the_rest() {
+    let pair = generate(&SyntheticParams { noise_sigma_m: 0.005, points_per_cloud: 60_000, ..Default::default() });
+    let default = compare(&pair.reference, &pair.current, &CompareParams::default()).unwrap();
+    let mut areas: Vec<f64> = default.defects.iter().map(|d| d.area_m2).collect();
+    areas.sort_by(f64::total_cmp);
+    assert!(areas.len() >= 2, "{}", describe(&default));
+    // A side between the smallest defect's and the next one's.
+    let side_m = (areas[0] * areas[1]).sqrt().sqrt();
+    assert!(side_m > default.min_defect_area_m2.sqrt(), "the floor must bind: {side_m} m");
+    let params = CompareParams { min_defect_side_m: side_m, ..CompareParams::default() };
+    let floored = compare(&pair.reference, &pair.current, &params).unwrap();
+    assert_eq!(floored.min_defect_area_m2, side_m * side_m);
+    assert_eq!(floored.threshold, default.threshold);
+    let kept: Vec<f64> = floored.defects.iter().map(|d| d.area_m2).collect();
+    assert_eq!(kept.len(), areas.len() - 1, "{}", describe(&floored));
+    assert!(kept.iter().all(|&a| a >= side_m * side_m));
+
+    let given = CompareParams { min_defect_side_m: side_m, min_defect_area_m2: Some(0.0), ..CompareParams::default() };
+    let explicit = compare(&pair.reference, &pair.current, &given).unwrap();
+    assert!(explicit.defects.len() >= areas.len(), "an explicit area overrides the side: {}", describe(&explicit));
+
+    for bad in [-0.1, f64::NAN, f64::INFINITY] {
+        let params = CompareParams { min_defect_side_m: bad, ..CompareParams::default() };
+        let error = compare(&pair.reference, &pair.current, &params).unwrap_err();
+        assert!(error.to_string().contains("min_defect_side_m"), "{error}");
+    }
+}
