@@ -1,6 +1,6 @@
 //! `twinspect demo` reduced for CI: the dog scene with half-size images,
 //! flown twice (reference and damaged) by the agent against the simulator,
-//! reconstructed, stored, inspected and scored against the simulator's
+//! refined, reconstructed, stored, inspected and scored against the simulator's
 //! truth. The full-size figures of all three scenes come from the README's
 //! main-job command.
 
@@ -46,18 +46,22 @@ async fn the_dog_demo_finds_its_missing_tail_and_records_the_inspection() {
         [
             "plan",
             "fly reference",
+            "refine reference",
             "reconstruct reference",
             "store baseline",
             "fly damaged",
+            "refine current",
             "reconstruct current",
             "inspect"
         ]
     );
     assert!(summary.expected_defects >= 1, "{summary:?}");
     assert_eq!(summary.found_defects, summary.expected_defects, "missed: {:?}", summary.defects.missed);
-    // The two flights' reconstructions differ with the GNSS noise: most
-    // runs report no false defect, some one small patch (ground noise at
-    // the feet, a sliver one model lacks). More than one is a regression.
+    // The two flights' reconstructions differ with the GNSS noise that
+    // the pose refinement leaves: runs since the refinement and the least
+    // defect side report none; one small patch (ground noise at the feet,
+    // a sliver one model lacks) is within what a flight can give. More
+    // than one is a regression.
     assert!(summary.false_defects <= 1, "{:?}", summary.defects.defects);
     assert!(summary.point_precision > 0.8 && summary.point_recall > 0.8, "{summary:?}");
 

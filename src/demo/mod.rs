@@ -5,9 +5,11 @@
 //! 2. fly the **reference** capture: the simulated vehicle runs in-process
 //!    and the onboard agent flies it over real MAVLink on UDP loopback,
 //!    exactly as `twinspect fly` flies a drone;
-//! 3. reconstruct it (multi-view stereo) and store the cloud as the asset's
-//!    baseline in the embedded reference store;
-//! 4. fly the **damaged** variant of the scene the same way and reconstruct it;
+//! 3. refine its poses from the images (bundle adjustment with the
+//!    telemetry as priors), reconstruct it (multi-view stereo) and store the
+//!    cloud as the asset's baseline in the embedded reference store;
+//! 4. fly the **damaged** variant of the scene the same way, refine and
+//!    reconstruct it;
 //! 5. inspect it against the stored reference (`crate::inspect`: align,
 //!    compare, report, record), with point labels from the simulator's
 //!    ground truth so the report carries precision and recall;
@@ -45,6 +47,7 @@ use crate::mission::planner::{self, MissionPlan};
 use crate::mission::spec::MissionSpec;
 use crate::mqtt::{Mqtt, MqttConfig, MqttError};
 use crate::reconstruct::{self, BoundsSource, Preset, Progress, ReconstructError, ReconstructOptions};
+use crate::refine::{self, RefineError, RefineOptions, bundle::PriorSigma};
 use crate::store::{NewAsset, Store, StoreError, StructureSpec};
 use crate::vehicle::{Vehicle, VehicleConfig, VehicleError};
 use score::{DefectScore, ExpectedChange};
@@ -74,6 +77,19 @@ pub const TRUTH_TOLERANCE_FRACTION: f64 = 0.02;
 /// diagonal: the reconstruction benchmark's accuracy bound, below which
 /// two models of the same surface are not told apart.
 pub const TRUTH_MIN_CHANGE_FRACTION: f64 = 0.01;
+
+/// The telemetry's uncertainty (one σ) the pose refinement is told: the
+/// simulator's GNSS is RTK-grade (white noise 1 cm horizontal and 1.5 cm
+/// vertical, a wandering 1 cm bias) and the pose at exposure time is
+/// interpolated between telemetry samples (1–3 cm off in `poses.csv`'s
+/// sync residuals): the RTK figures `twinspect refine --help` gives.
+pub const TELEMETRY_PRIOR: PriorSigma = PriorSigma { horizontal_m: 0.02, vertical_m: 0.03, attitude_deg: 0.1 };
+
+/// A defect must be this many of the stereo's matching windows across
+/// (each window's pixel footprint at the surface): multi-view stereo takes
+/// a depth over a window, so a patch one window wide is the window's
+/// blur, not a feature of the surface.
+pub const MIN_DEFECT_WINDOWS: f64 = 2.0;
 
 /// How to run a scene.
 #[derive(Debug, Clone)]
@@ -105,7 +121,8 @@ pub trait Narrator: Sync {
 /// The time one phase took.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct PhaseTime {
-    /// plan, fly reference, reconstruct reference, store baseline, fly damaged, reconstruct current, inspect.
+    /// plan, fly reference, refine reference, reconstruct reference, store baseline, fly damaged,
+    /// refine current, reconstruct current, inspect.
     pub phase: String,
     /// Wall-clock seconds.
     pub seconds: f64,
@@ -194,6 +211,15 @@ pub enum DemoError {
         #[source]
         source: ReconstructError,
     },
+    /// A capture's poses could not be refined.
+    #[error("refining the poses of {path}: {source}")]
+    Refine {
+        /// The capture folder.
+        path: PathBuf,
+        /// Why.
+        #[source]
+        source: RefineError,
+    },
     /// A cloud could not be written.
     #[error(transparent)]
     Cloud(#[from] CloudError),
@@ -258,13 +284,15 @@ pub async fn run_scene(
     phases.end("plan", t, format!("{} captures in {} sortie(s)", plan.captures.len(), plan.sorties.len()));
 
     let flight = Flight { scene, plan: &plan, hashes: &hashes, config };
-    let (reference_dir, reference_ply) = flight.capture_and_model(Variant::Reference, &mut phases).await?;
+    let reference = flight.capture_and_model(Variant::Reference, &mut phases).await?;
+    let (reference_dir, reference_ply) = (&reference.dir, &reference.ply);
 
     let t = phases.begin("store baseline");
-    let model = store_baseline(store, &spec, spec_text, &spec_path, &reference_ply, &reference_dir)?;
+    let model = store_baseline(store, &spec, spec_text, &spec_path, reference_ply, reference_dir)?;
     phases.end("store baseline", t, format!("model {model} is the reference of {}", spec.name));
 
-    let (current_dir, current_ply) = flight.capture_and_model(Variant::Damaged, &mut phases).await?;
+    let current = flight.capture_and_model(Variant::Damaged, &mut phases).await?;
+    let (current_dir, current_ply) = (&current.dir, &current.ply);
 
     let t = phases.begin("inspect");
     let truth = ChangeTruth::builtin(scene)
@@ -278,8 +306,8 @@ pub async fn run_scene(
         current: config.out_dir.join("truth_current.txt"),
     };
     for (variant, ply, labels) in [
-        (Variant::Reference, &reference_ply, &truth_files.reference),
-        (Variant::Damaged, &current_ply, &truth_files.current),
+        (Variant::Reference, reference_ply, &truth_files.reference),
+        (Variant::Damaged, current_ply, &truth_files.current),
     ] {
         let cloud = crate::cloud::read(ply)?;
         let changed = truth.label_variant_points(variant, &cloud.positions, tolerance_m, min_change_m);
@@ -289,7 +317,15 @@ pub async fn run_scene(
     // Both clouds are in the asset's georeferenced ENU frame at true scale
     // (the poses come from RTK GNSS): ICP starts where they are and stays
     // rigid (a scale fitted between two noisy models only adds error).
+    // Neither model resolves a feature narrower than a couple of the
+    // stereo's matching windows: a smaller patch is one surface
+    // reconstructed a little differently twice (at a stud's edge, between
+    // the legs), not a defect, however far above the noise it stands.
+    let window_px = 2 * ReconstructOptions::new(config.preset, BoundsSource::Auto).mvs.window_radius + 1;
+    let min_defect_side_m =
+        MIN_DEFECT_WINDOWS * window_px as f64 * reference.pixel_footprint_m.max(current.pixel_footprint_m);
     let options = CompareOptions {
+        min_defect_side_m,
         start_at_identity: true,
         estimate_scale: false,
         truth: Some(truth_files),
@@ -298,7 +334,7 @@ pub async fn run_scene(
     let report_dir = config.out_dir.join("report");
     let source = current_dir.display().to_string();
     let inspected = tokio::task::block_in_place(|| {
-        inspect(store, &spec.name, &current_ply, "enu", Some(&source), &options, &report_dir)
+        inspect(store, &spec.name, current_ply, "enu", Some(&source), &options, &report_dir)
     })?;
     let timings = inspected.outcome.timings;
     let compare_s = timings.read_s + timings.register_s + timings.compare_s;
@@ -362,6 +398,16 @@ impl Phases<'_> {
     }
 }
 
+/// One flight's capture and model.
+struct Modelled {
+    /// The capture dataset.
+    dir: PathBuf,
+    /// Its cloud.
+    ply: PathBuf,
+    /// The reconstruction's pixel footprint, metres.
+    pixel_footprint_m: f64,
+}
+
 /// What both flights of a scene share.
 struct Flight<'a> {
     scene: &'a str,
@@ -371,28 +417,30 @@ struct Flight<'a> {
 }
 
 impl Flight<'_> {
-    /// Flies `variant` and reconstructs its capture: phases "fly reference"
-    /// and "reconstruct reference" into `reference/` and `reference.ply`, or
-    /// "fly damaged" and "reconstruct current" into `current/` and `current.ply`.
-    async fn capture_and_model(
-        &self,
-        variant: Variant,
-        phases: &mut Phases<'_>,
-    ) -> Result<(PathBuf, PathBuf), DemoError> {
-        let (fly_phase, reconstruct_phase, name) = match variant {
-            Variant::Reference => ("fly reference", "reconstruct reference", "reference"),
-            Variant::Damaged => ("fly damaged", "reconstruct current", "current"),
+    /// Flies `variant`, refines its poses and reconstructs its capture:
+    /// phases "fly reference", "refine reference" and "reconstruct
+    /// reference" into `reference/` and `reference.ply`, or "fly damaged",
+    /// "refine current" and "reconstruct current" into `current/` and
+    /// `current.ply`.
+    async fn capture_and_model(&self, variant: Variant, phases: &mut Phases<'_>) -> Result<Modelled, DemoError> {
+        let (fly_phase, refine_phase, reconstruct_phase, name) = match variant {
+            Variant::Reference => ("fly reference", "refine reference", "reconstruct reference", "reference"),
+            Variant::Damaged => ("fly damaged", "refine current", "reconstruct current", "current"),
         };
         let dir = self.config.out_dir.join(name);
         let t = phases.begin(fly_phase);
         let flown = fly_scene(self.scene, variant, self.plan, self.hashes, &dir, self.config).await?;
         phases.end(fly_phase, t, flight_detail(&flown));
 
+        let t = phases.begin(refine_phase);
+        let refined = refine_poses(&dir, phases.narrator)?;
+        phases.end(refine_phase, t, refined);
+
         let t = phases.begin(reconstruct_phase);
         let ply = self.config.out_dir.join(format!("{name}.ply"));
-        let points = reconstruct_to(&dir, &ply, self.config, phases.narrator)?;
-        phases.end(reconstruct_phase, t, format!("{points} points"));
-        Ok((dir, ply))
+        let (points, pixel_footprint_m) = reconstruct_to(&dir, &ply, self.config, phases.narrator)?;
+        phases.end(reconstruct_phase, t, format!("{points} points, {:.1} mm per pixel", 1000.0 * pixel_footprint_m));
+        Ok(Modelled { dir, ply, pixel_footprint_m })
     }
 }
 
@@ -504,18 +552,45 @@ async fn fly_scene(
     }
 }
 
-/// Reconstructs the capture in `capture` into `ply`; returns the point count.
+/// Refines the poses of the capture in `capture` in place (bundle
+/// adjustment with the telemetry as priors; the telemetry poses stay as
+/// transforms.prior.json), as a photogrammetry pipeline does before dense
+/// matching; returns what it did in a line.
+///
+/// Why: each frame's telemetry pose carries its own GNSS and exposure-time
+/// error (a centimetre or two), so every view's depth map lands on the
+/// surface shifted by its own error, and the fused cloud holds several
+/// copies of a face centimetres apart. On the dog's flank that spread
+/// the face over 4–9 cm (against a change threshold of 2 cm) and the two
+/// flights' copies differed enough to make false defects; from refined
+/// poses the face is one layer ±5 mm and fusion keeps twice the points.
+fn refine_poses(capture: &Path, narrator: &dyn Narrator) -> Result<String, DemoError> {
+    let options = RefineOptions { prior: TELEMETRY_PRIOR, ..RefineOptions::default() };
+    let refine_error = |source| DemoError::Refine { path: capture.to_path_buf(), source };
+    let (written, refinement) = tokio::task::block_in_place(|| {
+        let refinement = refine::refine(capture, &options, narrator.progress())?;
+        Ok((refine::output::write(&refinement, None)?, refinement))
+    })
+    .map_err(refine_error)?;
+    Ok(format!(
+        "{} frames refined, {} rejected; reprojection median {:.2} px → {:.2} px",
+        written.frames_kept, written.frames_rejected, refinement.before.median_px, refinement.after.median_px
+    ))
+}
+
+/// Reconstructs the capture in `capture` into `ply`; returns the point
+/// count and the pixel footprint.
 fn reconstruct_to(
     capture: &Path,
     ply: &Path,
     config: &DemoConfig,
     narrator: &dyn Narrator,
-) -> Result<usize, DemoError> {
+) -> Result<(usize, f64), DemoError> {
     let options = ReconstructOptions::new(config.preset, BoundsSource::Auto);
     let result = tokio::task::block_in_place(|| reconstruct::reconstruct_mvs(capture, &options, narrator.progress()))
         .map_err(|source| DemoError::Reconstruct { path: capture.to_path_buf(), source })?;
     crate::cloud::ply::write(ply, &result.cloud)?;
-    Ok(result.cloud.len())
+    Ok((result.cloud.len(), result.pixel_footprint_m))
 }
 
 /// Adds the asset (first time) and makes `ply` its reference model.
