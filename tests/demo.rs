@@ -26,8 +26,20 @@ impl Narrator for Phases {
     }
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn the_dog_demo_finds_its_missing_tail_and_records_the_inspection() {
+#[test]
+fn the_dog_demo_finds_its_missing_tail_and_records_the_inspection() {
+    // The demo's refinement, stereo and comparison run on a pool of one
+    // thread (the inspection is driven from it, so its parallel loops stay
+    // there): the flight tests beside this one keep the other core, and
+    // their timing (a ring's 1.5 s grace for its images) with it.
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+    pool.install(|| {
+        let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
+        runtime.block_on(dog_demo());
+    });
+}
+
+async fn dog_demo() {
     let out = tempfile::tempdir().unwrap();
     let mut store = Store::open(&out.path().join("store")).unwrap();
     let config = DemoConfig {
