@@ -19,6 +19,10 @@
 //! * A missing shot is first re-requested (the camera tracker asks for
 //!   CAMERA_IMAGE_CAPTURED again by index), and only after a grace period
 //!   flown back to, before the next ring starts.
+//! * The landing waits for the last rings: when the mission reaches its
+//!   landing while a ring's grace period still runs with shots missing, the
+//!   vehicle holds in the air until the grace is over, so a re-shoot is never
+//!   sent to a vehicle already on the ground (where it cannot fly).
 
 use std::collections::{BTreeMap, BTreeSet};
 
@@ -106,6 +110,12 @@ pub enum Phase {
         /// The phase to return to when it can.
         previous: Box<Phase>,
     },
+    /// Holding where the mission's landing begins until the last rings'
+    /// grace periods are over (their shots missing so far may still report).
+    Settling {
+        /// The landing item, where the mission continues afterwards.
+        resume_seq: u16,
+    },
     /// Flying the mission's own landing (its last items).
     Landing,
     /// Coming home before the mission's end.
@@ -140,6 +150,7 @@ impl Phase {
             Phase::Reshooting { .. } => "reshooting",
             Phase::Paused { .. } => "paused",
             Phase::LinkLost { .. } => "link_lost",
+            Phase::Settling { .. } => "settling",
             Phase::Landing => "landing",
             Phase::Returning { .. } => "returning",
             Phase::Finished { .. } => "finished",
@@ -156,6 +167,7 @@ impl Phase {
                 | Phase::Reshooting { .. }
                 | Phase::Paused { .. }
                 | Phase::LinkLost { .. }
+                | Phase::Settling { .. }
                 | Phase::Landing
                 | Phase::Returning { .. }
         )
@@ -416,7 +428,9 @@ impl FlightState {
             Event::Landed if self.phase.airborne() => {
                 let early = match &self.phase {
                     Phase::Returning { reason } => Some(reason.clone()),
-                    Phase::Landing => None,
+                    // Down during the hold before the landing: the mission's
+                    // own landing came early (the autopilot's choice).
+                    Phase::Landing | Phase::Settling { .. } => None,
                     // On the ground without a return: the autopilot landed it.
                     _ => Some(ReturnReason::Autopilot("landed".to_string())),
                 };
@@ -449,6 +463,13 @@ impl FlightState {
         }
     }
 
+    /// Whether a ring is closed, not yet settled, and has shots missing.
+    fn unsettled_with_missing(&self) -> bool {
+        self.closed_rings.keys().any(|i| {
+            !self.settled_rings.contains(i) && self.plan.rings[*i].captures.iter().any(|c| !self.stored.contains(c))
+        })
+    }
+
     fn close_passed_rings(&mut self, now_s: f64) {
         for (i, ring) in self.plan.rings.iter().enumerate() {
             if self.current_seq > ring.last_seq && !self.closed_rings.contains_key(&i) {
@@ -458,7 +479,7 @@ impl FlightState {
     }
 
     fn on_tick(&mut self, now_s: f64, actions: &mut Vec<Action>) {
-        if !matches!(self.phase, Phase::Surveying | Phase::Landing) {
+        if !matches!(self.phase, Phase::Surveying | Phase::Landing | Phase::Settling { .. }) {
             return;
         }
         let due: Vec<usize> = self
@@ -489,12 +510,36 @@ impl FlightState {
                 self.reshoot_queue.extend(missing);
             }
         }
-        // The last ring ends as the mission heads home: it is re-shot too.
-        if !self.reshoot_queue.is_empty() && matches!(self.phase, Phase::Surveying | Phase::Landing) {
-            let resume_seq = self.current_seq;
-            self.phase = Phase::Reshooting { resume_seq };
-            actions.push(Action::Hold);
-            self.next_reshoot(actions);
+        match self.phase {
+            // The last ring ends as the mission heads home: it is re-shot too.
+            Phase::Surveying | Phase::Landing if !self.reshoot_queue.is_empty() => {
+                let resume_seq = self.current_seq;
+                self.phase = Phase::Reshooting { resume_seq };
+                actions.push(Action::Hold);
+                self.next_reshoot(actions);
+            }
+            // Landing now would leave no way back to shots that may still
+            // turn out missing: hold until their grace is over.
+            Phase::Landing if self.unsettled_with_missing() => {
+                self.phase = Phase::Settling { resume_seq: self.current_seq };
+                actions.push(Action::Hold);
+                actions.push(report(
+                    "landing_held",
+                    format!(
+                        "holding before the landing: waiting {RESHOOT_GRACE_S} s for the last rings' image reports"
+                    ),
+                ));
+            }
+            Phase::Settling { resume_seq } if !self.reshoot_queue.is_empty() => {
+                // Already holding: fly the re-shoots from here.
+                self.phase = Phase::Reshooting { resume_seq };
+                self.next_reshoot(actions);
+            }
+            Phase::Settling { resume_seq } if !self.unsettled_with_missing() => {
+                self.phase = Phase::Landing;
+                actions.push(Action::ResumeMission { seq: resume_seq });
+            }
+            _ => {}
         }
     }
 
@@ -536,7 +581,7 @@ impl FlightState {
             // The mission's own end: PX4 switches to AUTO.LAND or AUTO.RTL
             // for the last item and to AUTO.LOITER once down and disarmed;
             // ArduPilot stays in AUTO.
-            Phase::Landing => {
+            Phase::Landing | Phase::Settling { .. } => {
                 matches!(mode, FlightMode::Mission | FlightMode::Land | FlightMode::ReturnToLaunch | FlightMode::Hold)
             }
             // Hold while a command is in flight, Mission just after resuming.
@@ -777,14 +822,86 @@ mod tests {
         for c in [0, 1, 2, 3, 4] {
             s.step(Event::FrameStored { capture_index: c }, 1.0);
         }
-        s.step(Event::MissionProgress { current_seq: 13 }, 60.0);
-        assert_eq!(s.phase, Phase::Landing);
+        let actions = s.step(Event::MissionProgress { current_seq: 13 }, 60.0);
+        // The landing waits in the air for the last ring's grace period.
+        assert!(has(&actions, &Action::Hold), "{actions:?}");
+        assert_eq!(kinds(&actions), vec!["landing_held"]);
+        assert_eq!(s.phase, Phase::Settling { resume_seq: 13 });
+        assert!(s.step(Event::Mode(FlightMode::Hold), 60.5).is_empty());
         let actions = s.step(Event::Tick, 60.0 + RESHOOT_GRACE_S);
         assert!(has(&actions, &Action::Reshoot { capture_index: 5 }));
+        assert_eq!(s.phase, Phase::Reshooting { resume_seq: 13 });
         s.step(Event::FrameStored { capture_index: 5 }, 70.0);
         let actions = s.step(Event::ReshootDone { capture_index: 5 }, 70.0);
         assert_eq!(actions, vec![Action::ResumeMission { seq: 13 }]);
         assert_eq!(s.phase, Phase::Landing);
+        s.step(Event::Landed, 90.0);
+        assert_eq!(s.phase, Phase::Finished { complete: true, early: None });
+    }
+
+    #[test]
+    fn shots_reported_during_the_hold_before_the_landing_resume_it_without_a_reshoot() {
+        let mut s = flying();
+        for c in [0, 1, 2, 3] {
+            s.step(Event::FrameStored { capture_index: c }, 1.0);
+        }
+        // Ring A was flown and reported long before.
+        s.step(Event::MissionProgress { current_seq: 7 }, 10.0);
+        assert_eq!(kinds(&s.step(Event::Tick, 20.0)), vec!["ring_complete"]);
+        s.step(Event::MissionProgress { current_seq: 13 }, 60.0);
+        assert_eq!(s.phase, Phase::Settling { resume_seq: 13 });
+        // The camera's late reports come in while the vehicle holds.
+        s.step(Event::FrameStored { capture_index: 4 }, 60.4);
+        assert!(s.step(Event::Tick, 60.5).is_empty(), "one shot is still missing: keep holding");
+        s.step(Event::FrameStored { capture_index: 5 }, 60.8);
+        let actions = s.step(Event::Tick, 60.9);
+        assert_eq!(actions, vec![Action::ResumeMission { seq: 13 }]);
+        assert_eq!(s.phase, Phase::Landing);
+        // The ring is still reported once its grace is over, and nothing is re-shot.
+        let actions = s.step(Event::Tick, 60.0 + RESHOOT_GRACE_S);
+        assert_eq!(kinds(&actions), vec!["ring_complete"]);
+        assert!(s.reshot.is_empty());
+    }
+
+    #[test]
+    fn a_ring_in_its_grace_when_the_landing_starts_is_reshot_before_the_vehicle_descends() {
+        // Ring B's last shot is flown at item 12 and the landing starts at 13
+        // before its grace is over (an accelerated clock, a slow camera): the
+        // re-shoot must be flown from the air, not sent to a landed vehicle.
+        let mut s = flying();
+        for c in [0, 1, 2, 3] {
+            s.step(Event::FrameStored { capture_index: c }, 1.0);
+        }
+        // Ring A was flown and reported long before.
+        s.step(Event::MissionProgress { current_seq: 7 }, 10.0);
+        assert_eq!(kinds(&s.step(Event::Tick, 20.0)), vec!["ring_complete"]);
+        s.step(Event::MissionProgress { current_seq: 13 }, 60.2);
+        assert_eq!(s.phase, Phase::Settling { resume_seq: 13 });
+        // Without a hold the vehicle would be down by now; it is still up.
+        assert!(s.step(Event::Tick, 61.0).is_empty());
+        let actions = s.step(Event::Tick, 60.2 + RESHOOT_GRACE_S);
+        assert_eq!(kinds(&actions), vec!["ring_incomplete"]);
+        assert!(has(&actions, &Action::Reshoot { capture_index: 4 }));
+        assert!(!has(&actions, &Action::Hold), "already holding: {actions:?}");
+        s.step(Event::FrameStored { capture_index: 4 }, 70.0);
+        let actions = s.step(Event::ReshootDone { capture_index: 4 }, 70.0);
+        assert_eq!(actions, vec![Action::Reshoot { capture_index: 5 }]);
+        s.step(Event::FrameStored { capture_index: 5 }, 80.0);
+        let actions = s.step(Event::ReshootDone { capture_index: 5 }, 80.0);
+        assert_eq!(actions, vec![Action::ResumeMission { seq: 13 }]);
+        assert_eq!(s.reshot, [4, 5].into_iter().collect());
+    }
+
+    #[test]
+    fn touching_down_during_the_hold_before_the_landing_ends_the_flight_as_the_missions_own_landing() {
+        let mut s = flying();
+        for c in [0, 1, 2, 3, 4] {
+            s.step(Event::FrameStored { capture_index: c }, 1.0);
+        }
+        s.step(Event::MissionProgress { current_seq: 13 }, 60.0);
+        assert!(matches!(s.phase, Phase::Settling { .. }));
+        s.step(Event::Landed, 61.0);
+        assert_eq!(s.phase, Phase::Finished { complete: false, early: None });
     }
 
     #[test]
