@@ -13,7 +13,7 @@
 //!   [`filter::remove_statistical_outliers`], [`filter::crop`], and the
 //!   [`SpatialIndex`] (a static k-d tree with parallel batch queries) and
 //!   the [`grid::NeighbourGrid`] in front of it for neighbourhood-sized
-//!   k-nearest queries.
+//!   k-nearest queries; [`stats::median`] for robust typical values.
 //!
 //! Does not own: registration (`registration`), comparison (`compare`) or
 //! colouring for reports (`report`).
@@ -30,6 +30,7 @@ mod lzf;
 pub mod normals;
 pub mod pcd;
 pub mod ply;
+pub mod stats;
 pub mod voxel;
 
 use std::path::{Path, PathBuf};

@@ -59,6 +59,7 @@ pub use distance::{LocalPlane, PointDistance};
 pub use metrics::{DefectMetrics, Metrics, PointMetrics};
 pub use threshold::{Threshold, ThresholdMethod, ThresholdParams};
 
+use crate::cloud::stats::median;
 use crate::cloud::{CloudError, PointCloud, SpatialIndex};
 
 /// Which of the two clouds.
@@ -482,7 +483,7 @@ fn union_diagonal_m(a: &PointCloud, b: &PointCloud) -> f64 {
 /// residuals (they are changed, and the median is robust to them).
 fn noise_sigma_m(a: &[PointDistance], b: &[PointDistance]) -> f64 {
     let mut roughness: Vec<f64> = a.iter().chain(b).filter_map(|d| d.plane.map(|p| p.roughness_m)).collect();
-    let Some(smooth_m) = threshold::median(&mut roughness) else {
+    let Some(smooth_m) = median(&mut roughness) else {
         return 0.0;
     };
     threshold::robust_sigma_m(a.iter().chain(b).filter_map(|d| match (d.nearest, d.plane) {
@@ -522,7 +523,7 @@ fn area_per_point_m2(distances: &[PointDistance], over: &[bool], k: usize) -> f6
         .filter(|(_, over)| !**over)
         .filter_map(|(d, _)| d.plane.map(|p| std::f64::consts::PI * p.radius_m * p.radius_m / k as f64))
         .collect();
-    threshold::median(&mut areas).unwrap_or(0.0)
+    median(&mut areas).unwrap_or(0.0)
 }
 
 /// DBSCAN of the over-threshold points; clusters as indices of the cloud.

@@ -34,6 +34,7 @@ use nalgebra::Point3;
 use rayon::prelude::*;
 
 use crate::cloud::SpatialIndex;
+use crate::cloud::stats::median;
 
 /// Points sampled for the spacing and for the noise estimate (of each cloud).
 pub const SAMPLE_POINTS: usize = 8192;
@@ -134,16 +135,6 @@ pub fn robust_sigma_m(residuals: impl Iterator<Item = Option<f64>>) -> f64 {
         Some(m) if m.is_finite() => 1.4826 * m,
         _ => 0.0,
     }
-}
-
-/// The median (upper median for even counts); reorders `values`.
-pub fn median(values: &mut [f64]) -> Option<f64> {
-    if values.is_empty() {
-        return None;
-    }
-    let mid = values.len() / 2;
-    let (_, m, _) = values.select_nth_unstable_by(mid, f64::total_cmp);
-    Some(*m)
 }
 
 #[cfg(test)]

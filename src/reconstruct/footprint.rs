@@ -11,6 +11,7 @@
 use nalgebra::Point3;
 
 use super::input::View;
+use crate::cloud::stats::median;
 
 /// Points of the cloud each view is measured at.
 const SAMPLE_POINTS: usize = 4096;
@@ -41,15 +42,6 @@ pub fn pixel_footprint_m(views: &[View], positions: &[Point3<f64>]) -> Option<f6
         })
         .collect();
     median(&mut per_view)
-}
-
-/// The upper median; reorders `values`. `None` when empty.
-fn median(values: &mut [f64]) -> Option<f64> {
-    if values.is_empty() {
-        return None;
-    }
-    let middle = values.len() / 2;
-    Some(*values.select_nth_unstable_by(middle, f64::total_cmp).1)
 }
 
 #[cfg(test)]

@@ -218,15 +218,16 @@ pub(crate) fn stereo_cloud(
 /// footprint each way, the sampling that still resolves what the images do.
 pub const POINTS_PER_FOOTPRINT: f64 = 2.0;
 
-/// `cloud` thinned on a voxel grid of half its pixel footprint: every view
-/// adds its points where the views overlap, so from well-refined poses a surface seen by a dozen
-/// views holds several points per pixel footprint, and the extra ones add
-/// comparison time and no detail (the dog from refined poses: 2.8 mm
+/// `cloud` thinned on a voxel grid of half its pixel footprint, with that
+/// footprint (0 when no view sees the cloud): every view adds its points
+/// where the views overlap, so from well-refined poses a surface seen by a
+/// dozen views holds several points per pixel footprint, and the extra ones
+/// add comparison time and no detail (the dog from refined poses: 2.8 mm
 /// spacing at a 14.6 mm footprint, 770k points).
-fn thinned_to_footprint(views: &[input::View], cloud: PointCloud) -> Result<PointCloud, CloudError> {
+fn thinned_to_footprint(views: &[input::View], cloud: PointCloud) -> Result<(PointCloud, f64), CloudError> {
     match footprint::pixel_footprint_m(views, &cloud.positions) {
-        Some(f) if f > 0.0 => crate::cloud::voxel::downsample(&cloud, f / POINTS_PER_FOOTPRINT),
-        _ => Ok(cloud),
+        Some(f) if f > 0.0 => Ok((crate::cloud::voxel::downsample(&cloud, f / POINTS_PER_FOOTPRINT)?, f)),
+        _ => Ok((cloud, 0.0)),
     }
 }
 
@@ -252,11 +253,11 @@ pub fn reconstruct_mvs(
     progress.stage("fusion", 1);
     let started = Instant::now();
     let fused = stereo_cloud(&capture.views, &maps, &bounds)?.ok_or(ReconstructError::Empty(path))?;
-    let cloud = thinned_to_footprint(&capture.views, fused)?;
+    let (cloud, pixel_footprint_m) = thinned_to_footprint(&capture.views, fused)?;
     let fuse_s = started.elapsed().as_secs_f64();
     progress.advance();
     Ok(Reconstruction {
-        pixel_footprint_m: footprint::pixel_footprint_m(&capture.views, &cloud.positions).unwrap_or(0.0),
+        pixel_footprint_m,
         cloud,
         bounds,
         views: capture.views.len(),

@@ -39,6 +39,7 @@ pub mod umeyama;
 use nalgebra::{Matrix4, Point3, Similarity3, Translation3, UnitQuaternion, Vector3};
 use rayon::prelude::*;
 
+use crate::cloud::stats::median;
 use crate::cloud::{CloudError, PointCloud, SpatialIndex, normals, voxel};
 
 /// Fewest points a cloud may have (after downsampling, a similarity needs
@@ -683,12 +684,12 @@ fn quality(
     max_distance_m: f64,
     voxel_size_m: f64,
 ) -> Quality {
-    let spacing: Vec<f64> = reference
+    let mut spacing: Vec<f64> = reference
         .par_iter()
         .with_min_len(1024)
         .map(|p| index.k_nearest(p, 2).get(1).map_or(0.0, |n| n.distance_m()))
         .collect();
-    let spacing_m = median(spacing).unwrap_or(0.0);
+    let spacing_m = median(&mut spacing).unwrap_or(0.0);
     let moved: Vec<Point3<f64>> = current.par_iter().with_min_len(1024).map(|p| transform * p).collect();
     let bound = max_distance_m.max(2.0 * spacing_m);
     let found = index.nearest_within_batch(&moved, bound);
@@ -718,15 +719,6 @@ fn quality(
         inlier_fraction: inliers.len() as f64 / current.len().max(1) as f64,
         inlier_distance_m,
     }
-}
-
-fn median(mut values: Vec<f64>) -> Option<f64> {
-    if values.is_empty() {
-        return None;
-    }
-    let middle = values.len() / 2;
-    let (_, m, _) = values.select_nth_unstable_by(middle, f64::total_cmp);
-    Some(*m)
 }
 
 #[cfg(test)]
