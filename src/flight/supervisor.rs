@@ -27,7 +27,7 @@ use mavlink::dialects::ardupilotmega::{MavMessage, MavMissionType};
 use nalgebra::{UnitQuaternion, Vector3};
 use serde::Serialize;
 use serde_json::json;
-use tokio::sync::mpsc;
+use tokio::sync::{broadcast, mpsc};
 
 use super::preflight;
 use super::sortie::{SortieMission, follow, next_sortie};
@@ -40,6 +40,7 @@ use crate::capture::folder_camera::FolderCamera;
 use crate::capture::matching::{MatchTolerance, match_capture, nearest, tolerance_for};
 use crate::capture::pose_sync::{self, GimbalAngles, Mount, PoseBuffer};
 use crate::geo::{Geodetic, LocalFrame};
+use crate::link::Received;
 use crate::link::camera::{CaptureTrackerConfig, CapturedImage};
 use crate::link::param_file::ParamFile;
 use crate::link::timesync::TimeSyncConfig;
@@ -303,6 +304,7 @@ pub async fn fly(
             Some(events) = job_rx.recv() => {
                 jobs.finished(&context, &job_tx);
                 // A re-shoot's image may be in the log already: store it first.
+                drain_telemetry(&mut telemetry_rx, &mut buffer)?;
                 images.store_new(&camera, &mut frames, &mut buffer, &mission, plan, tolerance, &mut dataset, &mut state, &mut pending, now_s).await?;
                 for event in events {
                     pending.extend(state.step(event, now_s));
@@ -310,8 +312,8 @@ pub async fn fly(
             }
             received = telemetry_rx.recv() => match received {
                 Ok(r) => buffer_sample(&mut buffer, &r.message),
-                Err(tokio::sync::broadcast::error::RecvError::Lagged(n)) => tracing::warn!("pose buffer lagged {n} messages"),
-                Err(tokio::sync::broadcast::error::RecvError::Closed) => return Err(FlyError::Other("the link closed".into())),
+                Err(broadcast::error::RecvError::Lagged(n)) => tracing::warn!("pose buffer lagged {n} messages"),
+                Err(broadcast::error::RecvError::Closed) => return Err(FlyError::Other("the link closed".into())),
             },
             Some(command) = async { match commands.as_mut() { Some(c) => c.recv().await, None => std::future::pending().await } } => {
                 last_nonce = Some(command.nonce.clone());
@@ -328,6 +330,7 @@ pub async fn fly(
                 }
             }
             _ = ticker.tick() => {
+                drain_telemetry(&mut telemetry_rx, &mut buffer)?;
                 images.store_new(&camera, &mut frames, &mut buffer, &mission, plan, tolerance, &mut dataset, &mut state, &mut pending, now_s).await?;
                 let telemetry = vehicle.telemetry().snapshot();
                 for event in watcher.events(&telemetry, vehicle.heartbeat().as_ref(), &state, plan, &envelope, &frame) {
@@ -435,6 +438,23 @@ fn join_in_flight(vehicle: &Vehicle, config: &FlyConfig, home: Geodetic) -> Opti
     let mission = follow(plan, sortie, home);
     let total = vehicle.telemetry().snapshot().mission.map(|m| m.total).unwrap_or(0);
     (usize::from(total) == mission.items.len() && mission.items.len() == file.items).then_some(mission)
+}
+
+/// Feeds the pose buffer with every telemetry message already received.
+/// Called before images are tagged: the loop may have been busy (storing a
+/// burst of late image reports) while telemetry queued up, and an image
+/// whose exposure lies past the newest buffered sample would otherwise be
+/// tagged from the camera's own, coarser, message (the demo's dog: 8 frames
+/// in one flight, 13 s of vehicle time behind).
+fn drain_telemetry(rx: &mut broadcast::Receiver<Received>, buffer: &mut PoseBuffer) -> Result<(), FlyError> {
+    loop {
+        match rx.try_recv() {
+            Ok(r) => buffer_sample(buffer, &r.message),
+            Err(broadcast::error::TryRecvError::Lagged(n)) => tracing::warn!("pose buffer lagged {n} messages"),
+            Err(broadcast::error::TryRecvError::Empty) => return Ok(()),
+            Err(broadcast::error::TryRecvError::Closed) => return Err(FlyError::Other("the link closed".into())),
+        }
+    }
 }
 
 /// Feeds the pose buffer from the autopilot's full-rate messages.
