@@ -310,6 +310,13 @@ pub fn register(
             transform = rigid.transform;
             max_distance_m = (SEARCH_IN_SCALES * rigid.kernel_scale_m).max(voxel_size_m);
         }
+        let finest_before_planes =
+            level + 1 == levels && config.point_to_plane_iterations > 0 && !config.estimate_scale;
+        let level_iterations = if finest_before_planes {
+            config.max_iterations_per_level.min(FINEST_RIGID_POINT_TO_POINT_ITERATIONS)
+        } else {
+            config.max_iterations_per_level
+        };
         let outcome = point_to_point(
             &index,
             &reference_down,
@@ -318,7 +325,7 @@ pub fn register(
             PointToPointSettings {
                 voxel_size_m,
                 max_distance_m,
-                iterations: config.max_iterations_per_level,
+                iterations: level_iterations,
                 estimate_scale: config.estimate_scale,
                 config,
             },
@@ -556,6 +563,16 @@ pub(crate) fn point_to_point(
 /// Point-to-point stages stop at this multiple of the convergence
 /// thresholds when point-to-plane refinement follows.
 const POINT_TO_POINT_TOLERANCE: f64 = 10.0;
+
+/// Point-to-point iterations at the finest level, at most, in a rigid
+/// registration that point-to-plane refinement follows: there
+/// point-to-point only has to set the kernel scale and the search bound;
+/// left to converge it creeps along the surfaces (the demo's chair: 20
+/// iterations, 1.2 s, not converged), which the plane distances settle in a
+/// few. With scale the full count stays: the plane stage's scale starts
+/// from point-to-point's, and from five iterations missed 0.1 % on a 180°
+/// turn.
+const FINEST_RIGID_POINT_TO_POINT_ITERATIONS: usize = 5;
 
 fn small_change(
     a: &Similarity3<f64>,

@@ -204,6 +204,24 @@ fn icp_alone_recovers_a_25_degree_rotation_translation_and_5_percent_scale() {
 }
 
 #[test]
+fn a_rigid_registration_with_a_changed_structure_is_as_accurate_with_few_finest_point_to_point_iterations() {
+    // Rigid (the demo's georeferenced models): the finest point-to-point
+    // level stops early and point-to-plane finishes the alignment.
+    let world_from_current = Similarity3::from_parts(
+        Translation3::new(0.12, -0.08, 0.05),
+        UnitQuaternion::from_axis_angle(&Unit::new_normalize(Vector3::new(0.2, -0.3, 1.0)), 8f64.to_radians()),
+        1.0,
+    );
+    let (reference, current) = clouds(&unchanged(), &changed_structure(), &world_from_current, 80_000, 0.01);
+    let config =
+        RegistrationConfig { estimate_scale: false, initial: InitialGuess::Identity, ..RegistrationConfig::default() };
+    let found = register(&reference, &current, &config).unwrap();
+    assert_accurate(&found, &world_from_current, &reference, "rigid changed A→B");
+    assert!(found.converged);
+    assert_eq!(found.scale, 1.0);
+}
+
+#[test]
 fn coarse_alignment_and_icp_recover_large_rotations_in_both_directions() {
     for (axis, angle_deg) in
         [(Vector3::new(1.0, 1.0, 0.0), 90.0), (Vector3::z(), 180.0), (Vector3::new(0.3, -0.5, 0.8), 150.0)]
