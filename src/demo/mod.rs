@@ -88,8 +88,11 @@ pub const TELEMETRY_PRIOR: PriorSigma = PriorSigma { horizontal_m: 0.02, vertica
 /// A defect must be this many of the stereo's matching windows across
 /// (each window's pixel footprint at the surface): multi-view stereo takes
 /// a depth over a window, so a patch one window wide is the window's
-/// blur, not a feature of the surface.
-pub const MIN_DEFECT_WINDOWS: f64 = 2.0;
+/// blur, not a feature of the surface; half a window more is the margin.
+/// Two windows was too many: the tower's 12 cm dent stands above the
+/// threshold over 0.059 m², 1.6 windows of 15 cm on a side, and was missed
+/// in one of two runs.
+pub const MIN_DEFECT_WINDOWS: f64 = 1.5;
 
 /// How to run a scene.
 #[derive(Debug, Clone)]
