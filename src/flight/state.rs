@@ -680,6 +680,18 @@ mod tests {
         s
     }
 
+    /// In flight with ring A flown and reported long ago, and of ring B only
+    /// capture 3 stored so far.
+    fn ring_a_reported_and_capture_3_stored() -> FlightState {
+        let mut s = flying();
+        for c in [0, 1, 2, 3] {
+            s.step(Event::FrameStored { capture_index: c }, 1.0);
+        }
+        s.step(Event::MissionProgress { current_seq: 7 }, 10.0);
+        assert_eq!(kinds(&s.step(Event::Tick, 20.0)), vec!["ring_complete"]);
+        s
+    }
+
     fn has(actions: &[Action], wanted: &Action) -> bool {
         actions.contains(wanted)
     }
@@ -841,13 +853,7 @@ mod tests {
 
     #[test]
     fn shots_reported_during_the_hold_before_the_landing_resume_it_without_a_reshoot() {
-        let mut s = flying();
-        for c in [0, 1, 2, 3] {
-            s.step(Event::FrameStored { capture_index: c }, 1.0);
-        }
-        // Ring A was flown and reported long before.
-        s.step(Event::MissionProgress { current_seq: 7 }, 10.0);
-        assert_eq!(kinds(&s.step(Event::Tick, 20.0)), vec!["ring_complete"]);
+        let mut s = ring_a_reported_and_capture_3_stored();
         s.step(Event::MissionProgress { current_seq: 13 }, 60.0);
         assert_eq!(s.phase, Phase::Settling { resume_seq: 13 });
         // The camera's late reports come in while the vehicle holds.
@@ -868,13 +874,7 @@ mod tests {
         // Ring B's last shot is flown at item 12 and the landing starts at 13
         // before its grace is over (an accelerated clock, a slow camera): the
         // re-shoot must be flown from the air, not sent to a landed vehicle.
-        let mut s = flying();
-        for c in [0, 1, 2, 3] {
-            s.step(Event::FrameStored { capture_index: c }, 1.0);
-        }
-        // Ring A was flown and reported long before.
-        s.step(Event::MissionProgress { current_seq: 7 }, 10.0);
-        assert_eq!(kinds(&s.step(Event::Tick, 20.0)), vec!["ring_complete"]);
+        let mut s = ring_a_reported_and_capture_3_stored();
         s.step(Event::MissionProgress { current_seq: 13 }, 60.2);
         assert_eq!(s.phase, Phase::Settling { resume_seq: 13 });
         // Without a hold the vehicle would be down by now; it is still up.
