@@ -13,6 +13,8 @@
 //! as KISS-ICP's adaptive threshold, estimated from the residuals instead of
 //! the motion).
 
+use crate::cloud::stats::median;
+
 /// Geman–McClure IRLS weight of residual `r` (any sign) at scale `c`.
 pub fn geman_mcclure_weight(residual_m: f64, scale_m: f64) -> f64 {
     let x = residual_m / scale_m;
@@ -24,13 +26,8 @@ pub const SCALE_IN_SIGMAS: f64 = 3.0;
 
 /// σ̂ = 1.4826 · median |r| (`None` when there are no residuals).
 pub fn robust_sigma(residuals_m: &[f64]) -> Option<f64> {
-    if residuals_m.is_empty() {
-        return None;
-    }
     let mut magnitudes: Vec<f64> = residuals_m.iter().map(|r| r.abs()).collect();
-    let middle = magnitudes.len() / 2;
-    let (_, median, _) = magnitudes.select_nth_unstable_by(middle, f64::total_cmp);
-    Some(1.4826 * *median)
+    median(&mut magnitudes).map(|m| 1.4826 * m)
 }
 
 /// The kernel scale c = 3 σ̂, floored at `floor_m` so a perfect fit (σ̂ → 0)
