@@ -24,6 +24,23 @@ use crate::report::{self, InputFile, ReportInputs, Timings};
 /// Fewest points a cloud must have to be compared at all.
 pub const MIN_POINTS: usize = 10;
 
+/// The automatic least defect side, in the coarser model's resolutions.
+/// Two reconstructions of one surface differ by a centimetre here and there
+/// over patches about one stereo window wide (a stud's edge, the gap
+/// between legs) — above the noise, but not a defect; a real change of
+/// interest spans more. At 2 windows the simulator tower's 12 cm dent
+/// (1.6 windows above the threshold) was missed; at 1.5 it is found, and
+/// three dog pairs compared with no least side at all showed no false
+/// defect (the demo's evidence, README).
+pub const MIN_DEFECT_RESOLUTIONS: f64 = 1.5;
+
+/// [`MIN_DEFECT_RESOLUTIONS`] × the coarser recorded resolution of the two
+/// clouds (in one frame), or 0 when neither records one.
+fn least_side_from_resolution_m(reference: &PointCloud, current_aligned: &PointCloud) -> f64 {
+    let coarser = [reference.resolution_m, current_aligned.resolution_m].into_iter().flatten().reduce(f64::max);
+    coarser.map_or(0.0, |r| MIN_DEFECT_RESOLUTIONS * r)
+}
+
 /// Everything that can go wrong comparing two files, naming the file at fault.
 #[derive(Debug, thiserror::Error)]
 pub enum InspectionError {
@@ -101,9 +118,12 @@ pub struct CompareOptions {
     pub threshold_m: Option<f64>,
     /// Smallest defect area, m²; `None` derives it from the threshold.
     pub min_defect_area_m2: Option<f64>,
-    /// Least side of the derived smallest defect, metres (0: the threshold
-    /// alone): the smallest feature the models resolve sideways.
-    pub min_defect_side_m: f64,
+    /// Least side of the derived smallest defect, metres: the smallest
+    /// feature the models resolve sideways. `None` takes
+    /// [`MIN_DEFECT_RESOLUTIONS`] of the coarser model's recorded resolution
+    /// (both clouds in the reference's frame), or 0 (the threshold alone)
+    /// when neither file records one.
+    pub min_defect_side_m: Option<f64>,
     /// Estimate a scale factor (false: rigid alignment, the clouds share a scale).
     pub estimate_scale: bool,
     /// Start ICP at the identity instead of the coarse alignment (clouds already roughly aligned).
@@ -117,7 +137,7 @@ impl Default for CompareOptions {
         Self {
             threshold_m: None,
             min_defect_area_m2: None,
-            min_defect_side_m: 0.0,
+            min_defect_side_m: None,
             estimate_scale: true,
             start_at_identity: false,
             truth: None,
@@ -185,7 +205,8 @@ pub fn compare_files(
     let mut params = CompareParams::default();
     params.threshold.explicit_m = options.threshold_m;
     params.min_defect_area_m2 = options.min_defect_area_m2;
-    params.min_defect_side_m = options.min_defect_side_m;
+    params.min_defect_side_m =
+        options.min_defect_side_m.unwrap_or_else(|| least_side_from_resolution_m(&reference_cloud, &current_aligned));
     let comparison = compare::compare(&reference_cloud, &current_aligned, &params)?;
     let compare_s = started.elapsed().as_secs_f64();
 
@@ -223,7 +244,8 @@ fn read_cloud(path: &Path) -> Result<(PointCloud, InputFile), InspectionError> {
     if cloud.len() < MIN_POINTS {
         return Err(InspectionError::TooFewPoints { path: path.to_path_buf(), points: cloud.len() });
     }
-    let file = InputFile { path: path.display().to_string(), sha256, points: cloud.len() };
+    let file =
+        InputFile { path: path.display().to_string(), sha256, points: cloud.len(), resolution_m: cloud.resolution_m };
     Ok((cloud, file))
 }
 
@@ -254,6 +276,42 @@ mod tests {
         let error = read_labels(&path).unwrap_err().to_string();
         assert!(error.contains("labels.txt:4"), "{error}");
         assert!(error.contains("\"yes\""), "{error}");
+    }
+
+    #[test]
+    fn the_least_defect_side_follows_the_coarser_recorded_resolution_unless_given() {
+        use crate::compare::synthetic::{SyntheticParams, generate};
+        let dir = tempfile::tempdir().unwrap();
+        let pair = generate(&SyntheticParams { points_per_cloud: 6_000, ..SyntheticParams::default() });
+        let write = |name: &str, cloud: &PointCloud, resolution_m: Option<f64>| {
+            let path = dir.path().join(name);
+            cloud::ply::write(&path, &PointCloud { resolution_m, ..cloud.clone() }).unwrap();
+            path
+        };
+        let options = CompareOptions { estimate_scale: false, start_at_identity: true, ..CompareOptions::default() };
+        let side_m = |reference: &Path, current: &Path, options: &CompareOptions| {
+            let outcome = compare_files(reference, current, options).unwrap();
+            let (_, json) = outcome.files.iter().find(|(name, _)| name == "report.json").unwrap();
+            let report: serde_json::Value = serde_json::from_slice(json).unwrap();
+            assert_eq!(report["threshold"]["min_defect_side_m"].as_f64(), Some(outcome.comparison.min_defect_side_m));
+            (outcome.comparison.min_defect_side_m, report["inputs"]["current"]["resolution_m"].as_f64())
+        };
+
+        let reference = write("reference.ply", &pair.reference, Some(0.04));
+        let current = write("current.ply", &pair.current, Some(0.06));
+        let (side, recorded) = side_m(&reference, &current, &options);
+        assert!((side - MIN_DEFECT_RESOLUTIONS * 0.06).abs() < 1e-9, "{side}");
+        assert_eq!(recorded, Some(0.06));
+
+        let given = CompareOptions { min_defect_side_m: Some(0.02), ..options.clone() };
+        assert_eq!(side_m(&reference, &current, &given).0, 0.02);
+
+        let scan = write("scan.ply", &pair.current, None);
+        let (side, recorded) = side_m(&reference, &scan, &options);
+        assert!((side - MIN_DEFECT_RESOLUTIONS * 0.04).abs() < 1e-9, "one known resolution still bounds: {side}");
+        assert_eq!(recorded, None);
+        let bare = write("bare.ply", &pair.reference, None);
+        assert_eq!(side_m(&bare, &scan, &options).0, 0.0);
     }
 
     #[test]

@@ -68,6 +68,9 @@ fn multi_view_stereo_of_the_tower_lies_on_the_truth_mesh_and_covers_what_the_cam
     let to_centre_m_px = distances_m[distances_m.len() / 2] / intrinsics.fx_px;
     let footprint = result.pixel_footprint_m;
     assert!(footprint < to_centre_m_px && footprint > 0.5 * to_centre_m_px, "{footprint} against {to_centre_m_px}");
+    // The cloud records what it resolves: one matching window at that footprint.
+    let window_px = (2 * options.mvs.window_radius + 1) as f64;
+    assert_eq!(result.cloud.resolution_m, Some(window_px * footprint));
 }
 
 #[test]
@@ -89,6 +92,7 @@ fn the_reconstruct_command_writes_a_ply_and_refuses_a_capture_with_no_usable_fra
     assert!(status.success());
     let cloud = twinspect::cloud::ply::read(&out).unwrap();
     assert!(cloud.len() > 1000, "{} points", cloud.len());
+    assert!(cloud.resolution_m.is_some_and(|r| r > 0.0), "the PLY records the model's resolution");
     assert!(cloud.positions.iter().all(|p| b.contains(p)), "points outside the volume");
 
     // Every image gone: the command fails naming transforms.json, writes nothing.

@@ -34,10 +34,11 @@ pub struct CompareFlags {
     /// Smallest defect reported, m² (default: a square of four normal thresholds on a side).
     #[arg(long)]
     min_defect_area_m2: Option<f64>,
-    /// Smallest side of the default smallest defect, metres: what the models resolve sideways
-    /// (a few pixel footprints for reconstructions from images; default 0, the threshold alone).
-    #[arg(long, default_value_t = 0.0, conflicts_with = "min_defect_area_m2")]
-    min_defect_side_m: f64,
+    /// Smallest side of the default smallest defect, metres: what the models resolve sideways.
+    /// Default: 1.5 × the coarser resolution that the files record (`twinspect reconstruct`
+    /// writes it into its PLY), or 0 (the threshold alone) for clouds that record none.
+    #[arg(long, conflicts_with = "min_defect_area_m2")]
+    min_defect_side_m: Option<f64>,
     /// Rigid alignment only (the clouds share a scale).
     #[arg(long)]
     no_scale: bool,

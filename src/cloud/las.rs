@@ -76,6 +76,7 @@ pub fn read_limited(path: &Path, max_points: u64) -> Result<PointCloud, CloudErr
             ScalarField::with_type("intensity", intensity, ScalarType::Int),
             ScalarField::with_type("classification", classification, ScalarType::UChar),
         ],
+        resolution_m: None,
     };
     cloud.validate(&path.display().to_string())?;
     Ok(cloud)

@@ -82,6 +82,14 @@ pub enum CloudError {
         /// The offending value.
         value: f64,
     },
+    /// The recorded resolution is not a positive length.
+    #[error("{source_name}: resolution_m {value} is not a positive length")]
+    BadResolution {
+        /// The file or in-memory source.
+        source_name: String,
+        /// The value found.
+        value: f64,
+    },
     /// A per-point attribute has a different length from the positions.
     #[error("{field} has {found} values for {expected} points")]
     LengthMismatch {
@@ -219,6 +227,11 @@ pub struct PointCloud {
     pub colors: Option<Vec<[u8; 3]>>,
     /// Other per-point values.
     pub scalars: Vec<ScalarField>,
+    /// The smallest feature the model resolves sideways, metres, when its
+    /// maker knows it (a stereo reconstruction: one matching window at its
+    /// pixel footprint); `None` for clouds of unknown origin. Kept in PLY
+    /// files as the header line `comment twinspect resolution_m VALUE`.
+    pub resolution_m: Option<f64>,
 }
 
 impl PointCloud {
@@ -288,6 +301,8 @@ impl PointCloud {
             normals: self.normals.as_ref().map(|ns| ns.iter().map(|n| rotation * n).collect()),
             colors: self.colors.clone(),
             scalars: self.scalars.clone(),
+            // A similarity scales lengths on the surface too.
+            resolution_m: self.resolution_m.map(|r| r * target_from_self.scaling()),
         }
     }
 
@@ -309,6 +324,7 @@ impl PointCloud {
                     ty: s.ty,
                 })
                 .collect(),
+            resolution_m: self.resolution_m,
         })
     }
 
@@ -342,6 +358,11 @@ impl PointCloud {
             if let Some(axis) = (0..3).find(|&a| !n[a].is_finite()) {
                 return Err(non_finite(index, NORMAL_AXES[axis], n[axis]));
             }
+        }
+        if let Some(r) = self.resolution_m
+            && !(r.is_finite() && r > 0.0)
+        {
+            return Err(CloudError::BadResolution { source_name: source_name.to_string(), value: r });
         }
         Ok(())
     }
@@ -473,13 +494,26 @@ mod tests {
     }
 
     #[test]
-    fn transforming_rotates_normals_and_scales_positions() {
-        let cloud = PointCloud::new(vec![Point3::new(1.0, 0.0, 0.0)]).with_normals(vec![Vector3::x()]).unwrap();
+    fn transforming_rotates_normals_and_scales_positions_and_the_resolution() {
+        let cloud = PointCloud {
+            resolution_m: Some(0.05),
+            ..PointCloud::new(vec![Point3::new(1.0, 0.0, 0.0)]).with_normals(vec![Vector3::x()]).unwrap()
+        };
         let rotation = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::FRAC_PI_2);
         let t = Similarity3::from_parts(Translation3::new(0.0, 0.0, 1.0), rotation, 2.0);
         let moved = cloud.transformed(&t);
         assert!((moved.positions[0] - Point3::new(0.0, 2.0, 1.0)).norm() < 1e-12);
         assert!((moved.normals.unwrap()[0] - Vector3::y()).norm() < 1e-12);
+        assert_eq!(moved.resolution_m, Some(0.1));
+    }
+
+    #[test]
+    fn a_resolution_that_is_not_a_positive_length_fails_validation() {
+        for bad in [0.0, -1.0, f64::NAN] {
+            let cloud = PointCloud { resolution_m: Some(bad), ..PointCloud::new(vec![Point3::origin()]) };
+            let error = cloud.validate("model.ply").unwrap_err().to_string();
+            assert!(error.contains("model.ply") && error.contains("resolution_m"), "{error}");
+        }
     }
 
     #[test]

@@ -420,7 +420,13 @@ impl Columns {
     }
 
     fn finish(self) -> PointCloud {
-        PointCloud { positions: self.positions, normals: self.normals, colors: self.colors, scalars: self.scalars }
+        PointCloud {
+            positions: self.positions,
+            normals: self.normals,
+            colors: self.colors,
+            scalars: self.scalars,
+            resolution_m: None,
+        }
     }
 }
 

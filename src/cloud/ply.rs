@@ -139,7 +139,13 @@ struct Header<'a> {
     encoding: Encoding,
     elements: Vec<Element<'a>>,
     body_offset: usize,
+    /// From `comment twinspect resolution_m VALUE`.
+    resolution_m: Option<f64>,
 }
+
+/// The header comment that records [`PointCloud::resolution_m`] (a
+/// comment, so other tools read the file as before).
+const RESOLUTION_COMMENT: &str = "twinspect resolution_m";
 
 fn parse_header<'a>(bytes: &'a [u8], path: &Path) -> Result<Header<'a>, CloudError> {
     let (lines, body_offset) = split_header(bytes, path, "PLY", |line| line.trim() == "end_header")?;
@@ -148,6 +154,7 @@ fn parse_header<'a>(bytes: &'a [u8], path: &Path) -> Result<Header<'a>, CloudErr
         return Err(error(1, "expected the magic line `ply`".into()));
     }
     let mut encoding = None;
+    let mut resolution_m = None;
     let mut elements: Vec<Element> = Vec::new();
     for (i, line) in lines.iter().enumerate().skip(1) {
         let number = i + 1;
@@ -189,12 +196,21 @@ fn parse_header<'a>(bytes: &'a [u8], path: &Path) -> Result<Header<'a>, CloudErr
                     .ok_or_else(|| error(number, format!("property `{name}` before any element")))?;
                 element.properties.push(Property { name, kind: Kind::Scalar(ty) });
             }
+            ["comment", "twinspect", "resolution_m", value] => {
+                let r: f64 = value
+                    .parse()
+                    .map_err(|_| error(number, format!("`comment {RESOLUTION_COMMENT}`: `{value}` is not a number")))?;
+                if !(r.is_finite() && r > 0.0) {
+                    return Err(error(number, format!("`comment {RESOLUTION_COMMENT}`: {r} is not a positive length")));
+                }
+                resolution_m = Some(r);
+            }
             ["comment", ..] | ["obj_info", ..] | ["end_header"] | [] => {}
             _ => return Err(error(number, format!("unexpected header line `{line}`"))),
         }
     }
     let encoding = encoding.ok_or_else(|| error(2, "missing `format` line".into()))?;
-    Ok(Header { encoding, elements, body_offset })
+    Ok(Header { encoding, elements, body_offset, resolution_m })
 }
 
 /// Where a vertex property's value goes.
@@ -345,7 +361,13 @@ pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<PointCloud, CloudError> {
             colors.push(color);
         }
     }
-    Ok(PointCloud { positions, normals: has_normals.then_some(normals), colors: has_colors.then_some(colors), scalars })
+    Ok(PointCloud {
+        positions,
+        normals: has_normals.then_some(normals),
+        colors: has_colors.then_some(colors),
+        scalars,
+        resolution_m: header.resolution_m,
+    })
 }
 
 enum Decoder<'a> {
@@ -454,7 +476,12 @@ pub fn to_bytes(cloud: &PointCloud, precision: PositionPrecision, encoding: Enco
         Encoding::BinaryBigEndian => "binary_big_endian",
     };
     let position_type = if double { "double" } else { "float" };
-    let mut header = format!("ply\nformat {format} 1.0\ncomment written by twinspect\nelement vertex {n}\n");
+    let mut header = format!("ply\nformat {format} 1.0\ncomment written by twinspect\n");
+    if let Some(r) = cloud.resolution_m {
+        // Shortest round-trip text of the f64: the file gives back the value.
+        header += &format!("comment {RESOLUTION_COMMENT} {r}\n");
+    }
+    header += &format!("element vertex {n}\n");
     for axis in ["x", "y", "z"] {
         header += &format!("property {position_type} {axis}\n");
     }
@@ -577,6 +604,30 @@ mod tests {
             let bytes = to_bytes(&cloud, PositionPrecision::Auto, encoding);
             let back = from_bytes(&bytes, Path::new("t.ply")).unwrap();
             assert_close(&cloud, &back, 1e-5);
+        }
+    }
+
+    #[test]
+    fn the_models_resolution_round_trips_as_a_header_comment() {
+        let cloud = PointCloud { resolution_m: Some(0.0645), ..sample_cloud() };
+        for encoding in [Encoding::BinaryLittleEndian, Encoding::Ascii] {
+            let bytes = to_bytes(&cloud, PositionPrecision::Auto, encoding);
+            assert!(String::from_utf8_lossy(&bytes).contains("\ncomment twinspect resolution_m 0.0645\n"));
+            assert_eq!(from_bytes(&bytes, Path::new("r.ply")).unwrap().resolution_m, Some(0.0645));
+        }
+        let unknown = to_bytes(&sample_cloud(), PositionPrecision::Auto, Encoding::Ascii);
+        assert_eq!(from_bytes(&unknown, Path::new("u.ply")).unwrap().resolution_m, None);
+    }
+
+    #[test]
+    fn a_resolution_comment_that_is_not_a_positive_length_is_an_error_naming_the_line() {
+        for value in ["wide", "-0.01", "0", "inf"] {
+            let text = format!(
+                "ply\nformat ascii 1.0\ncomment twinspect resolution_m {value}\nelement vertex 1\n\
+                 property float x\nproperty float y\nproperty float z\nend_header\n1 2 3\n"
+            );
+            let error = from_bytes(text.as_bytes(), Path::new("bad.ply")).unwrap_err().to_string();
+            assert!(error.contains("bad.ply") && error.contains("line 3") && error.contains(value), "{error}");
         }
     }
 

@@ -170,7 +170,9 @@ pub fn downsample(cloud: &PointCloud, voxel_size_m: f64) -> Result<PointCloud, C
             ty: field.ty,
         })
         .collect();
-    Ok(PointCloud { positions, normals, colors, scalars })
+    // One point per voxel resolves nothing finer than the voxel.
+    let resolution_m = cloud.resolution_m.map(|r| r.max(voxel_size_m));
+    Ok(PointCloud { positions, normals, colors, scalars, resolution_m })
 }
 
 #[cfg(test)]

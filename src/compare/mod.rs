@@ -281,6 +281,8 @@ pub struct Comparison {
     pub clustering: DbscanParams,
     /// The smallest defect area kept, m² (given or from the threshold).
     pub min_defect_area_m2: f64,
+    /// The least side of the automatic smallest defect, metres (0: none).
+    pub min_defect_side_m: f64,
     /// k of the plane fits.
     pub neighbours: usize,
     /// Reference → current.
@@ -411,6 +413,7 @@ pub fn compare(
         threshold,
         clustering,
         min_defect_area_m2,
+        min_defect_side_m: params.min_defect_side_m,
         neighbours: k,
         reference: finish(ref_d, ref_dev, ref_over, ref_id, ref_area),
         current: finish(cur_d, cur_dev, cur_over, cur_id, cur_area),

@@ -85,15 +85,6 @@ pub const TRUTH_MIN_CHANGE_FRACTION: f64 = 0.01;
 /// sync residuals): the RTK figures `twinspect refine --help` gives.
 pub const TELEMETRY_PRIOR: PriorSigma = PriorSigma { horizontal_m: 0.02, vertical_m: 0.03, attitude_deg: 0.1 };
 
-/// A defect must be this many of the stereo's matching windows across
-/// (each window's pixel footprint at the surface): multi-view stereo takes
-/// a depth over a window, so a patch one window wide is the window's
-/// blur, not a feature of the surface; half a window more is the margin.
-/// Two windows was too many: the tower's 12 cm dent stands above the
-/// threshold over 0.059 m², 1.6 windows of 15 cm on a side, and was missed
-/// in one of two runs.
-pub const MIN_DEFECT_WINDOWS: f64 = 1.5;
-
 /// How to run a scene.
 #[derive(Debug, Clone)]
 pub struct DemoConfig {
@@ -320,15 +311,10 @@ pub async fn run_scene(
     // Both clouds are in the asset's georeferenced ENU frame at true scale
     // (the poses come from RTK GNSS): ICP starts where they are and stays
     // rigid (a scale fitted between two noisy models only adds error).
-    // Neither model resolves a feature narrower than a couple of the
-    // stereo's matching windows: a smaller patch is one surface
-    // reconstructed a little differently twice (at a stud's edge, between
-    // the legs), not a defect, however far above the noise it stands.
-    let window_px = 2 * ReconstructOptions::new(config.preset, BoundsSource::Auto).mvs.window_radius + 1;
-    let min_defect_side_m =
-        MIN_DEFECT_WINDOWS * window_px as f64 * reference.pixel_footprint_m.max(current.pixel_footprint_m);
+    // Neither model resolves a feature narrower than its stereo matching
+    // window, which each PLY records: the least defect side follows from it
+    // (`inspection::MIN_DEFECT_RESOLUTIONS`), as for any `twinspect inspect`.
     let options = CompareOptions {
-        min_defect_side_m,
         start_at_identity: true,
         estimate_scale: false,
         truth: Some(truth_files),
@@ -405,10 +391,8 @@ impl Phases<'_> {
 struct Modelled {
     /// The capture dataset.
     dir: PathBuf,
-    /// Its cloud.
+    /// Its cloud (recording its resolution).
     ply: PathBuf,
-    /// The reconstruction's pixel footprint, metres.
-    pixel_footprint_m: f64,
 }
 
 /// What both flights of a scene share.
@@ -443,7 +427,7 @@ impl Flight<'_> {
         let ply = self.config.out_dir.join(format!("{name}.ply"));
         let (points, pixel_footprint_m) = reconstruct_to(&dir, &ply, self.config, phases.narrator)?;
         phases.end(reconstruct_phase, t, format!("{points} points, {:.1} mm per pixel", 1000.0 * pixel_footprint_m));
-        Ok(Modelled { dir, ply, pixel_footprint_m })
+        Ok(Modelled { dir, ply })
     }
 }
 

@@ -253,7 +253,12 @@ pub fn reconstruct_mvs(
     progress.stage("fusion", 1);
     let started = Instant::now();
     let fused = stereo_cloud(&capture.views, &maps, &bounds)?.ok_or(ReconstructError::Empty(path))?;
-    let (cloud, pixel_footprint_m) = thinned_to_footprint(&capture.views, fused)?;
+    let (mut cloud, pixel_footprint_m) = thinned_to_footprint(&capture.views, fused)?;
+    // A depth comes from a whole matching window: nothing narrower than one
+    // window on the surface is resolved sideways (the comparison's least
+    // defect side follows from this, see `inspection`).
+    let window_px = 2 * options.mvs.window_radius + 1;
+    cloud.resolution_m = (pixel_footprint_m > 0.0).then(|| window_px as f64 * pixel_footprint_m);
     let fuse_s = started.elapsed().as_secs_f64();
     progress.advance();
     Ok(Reconstruction {

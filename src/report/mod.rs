@@ -76,6 +76,9 @@ pub struct InputFile {
     pub sha256: String,
     /// Points read.
     pub points: usize,
+    /// The model's resolution as recorded in the file, metres
+    /// ([`PointCloud::resolution_m`]).
+    pub resolution_m: Option<f64>,
 }
 
 /// Seconds spent per stage.
@@ -201,7 +204,7 @@ fn report_json(inputs: &ReportInputs<'_>) -> Value {
         }
         crate::compare::threshold::ThresholdMethod::Explicit => ("explicit", None, false),
     };
-    let file = |f: &InputFile| json!({ "path": f.path, "sha256": f.sha256, "points": f.points });
+    let file = |f: &InputFile| json!({ "path": f.path, "sha256": f.sha256, "points": f.points, "resolution_m": f.resolution_m });
     let point = |p: &nalgebra::Point3<f64>| json!([p.x, p.y, p.z]);
     let defects: Vec<Value> = inputs
         .comparison
@@ -270,6 +273,7 @@ fn report_json(inputs: &ReportInputs<'_>) -> Value {
             "gap_m": t.gap_m,
             "search_cap_m": t.search_cap_m,
             "min_defect_area_m2": inputs.comparison.min_defect_area_m2,
+            "min_defect_side_m": inputs.comparison.min_defect_side_m,
         },
         "changed_points": {
             "reference": inputs.comparison.reference.changed.iter().filter(|c| **c).count(),
@@ -331,7 +335,12 @@ mod tests {
             iterations: 1,
             converged: true,
         };
-        let file = |path: &str, points| InputFile { path: path.to_string(), sha256: "00".repeat(32), points };
+        let file = |path: &str, points| InputFile {
+            path: path.to_string(),
+            sha256: "00".repeat(32),
+            points,
+            resolution_m: None,
+        };
         let files = render(&ReportInputs {
             reference_file: file("in/<ref>&.ply", pair.reference.len()),
             current_file: file("in/cur.ply", pair.current.len()),
