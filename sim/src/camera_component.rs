@@ -45,6 +45,9 @@ pub struct CameraComponent {
     next_index: i32,
     pending: Vec<f64>,
     captured: Vec<CAMERA_IMAGE_CAPTURED_DATA>,
+    /// Rendered images whose reports wait for `report_latency_ms`: (due
+    /// simulated seconds, report).
+    written: Vec<(f64, CAMERA_IMAGE_CAPTURED_DATA)>,
     truth: TruthFile,
     rng: ChaCha8Rng,
     done_tx: mpsc::UnboundedSender<Done>,
@@ -73,6 +76,7 @@ impl CameraComponent {
             next_index: 0,
             pending: Vec::new(),
             captured: Vec::new(),
+            written: Vec::new(),
             truth: TruthFile { origin, frames: Vec::new() },
             rng: ChaCha8Rng::seed_from_u64(config.seed.wrapping_add(100)),
             done_tx,
@@ -253,24 +257,30 @@ impl CameraComponent {
         triggers
     }
 
-    /// CAMERA_IMAGE_CAPTURED for every render finished since the last call
+    /// CAMERA_IMAGE_CAPTURED for every image rendered and due at `now_s`
+    /// (simulated; see `report_latency_ms`), in the order they became due
     /// (`truth.json` is rewritten first, so the file a message names is described).
-    pub fn finished(&mut self) -> Vec<MavMessage> {
-        let mut out = Vec::new();
+    pub fn finished(&mut self, now_s: f64) -> Vec<MavMessage> {
         let mut wrote = false;
+        let latency_s = self.config.report_latency_ms.max(0.0) / 1e3;
         while let Ok((captured, frame)) = self.done_rx.try_recv() {
             self.in_flight -= 1;
             if let Some(frame) = frame {
                 self.truth.frames.push(frame);
                 wrote = true;
             }
-            self.captured.push(captured.clone());
-            out.push(MavMessage::CAMERA_IMAGE_CAPTURED(captured));
+            let due_s = f64::from(captured.time_boot_ms) / 1e3 + latency_s;
+            self.written.push((due_s, captured));
         }
         if wrote && let Err(e) = self.truth.write(&self.image_dir) {
             tracing::warn!("truth.json: {e}");
         }
-        out
+        // Stable: renders that finished together keep their order.
+        self.written.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let due = self.written.partition_point(|(due_s, _)| *due_s <= now_s);
+        let reports: Vec<CAMERA_IMAGE_CAPTURED_DATA> = self.written.drain(..due).map(|(_, c)| c).collect();
+        self.captured.extend(reports.iter().cloned());
+        reports.into_iter().map(MavMessage::CAMERA_IMAGE_CAPTURED).collect()
     }
 
     /// Waits for the renders in flight, so every trigger is accounted for.
@@ -311,5 +321,56 @@ impl CameraComponent {
             model_name: model,
             ..CAMERA_INFORMATION_DATA::default()
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::vehicle::Vehicle;
+
+    /// A camera with no scene (its captures fail at once: no render to wait for) that
+    /// reports `latency_ms` after each exposure.
+    fn camera(latency_ms: f64) -> (CameraComponent, Truth) {
+        let home = Geodetic { lat_deg: 47.0, lon_deg: 8.0, alt_amsl_m: 400.0 };
+        let mut config = SimConfig::default();
+        config.camera.report_latency_ms = latency_ms;
+        let truth = Vehicle::new(config.clone(), home).truth();
+        (CameraComponent::new(&config, None, std::env::temp_dir(), home), truth)
+    }
+
+    /// The reports of exposures at `times_s`, collected at `poll_s`.
+    fn reported_at(latency_ms: f64, times_s: &[f64], poll_s: &[f64]) -> Vec<(f64, Vec<i32>)> {
+        let (mut camera, truth) = camera(latency_ms);
+        for &t in times_s {
+            camera.trigger(t);
+            let exposed_s = t + camera.config.trigger_latency_ms / 1e3;
+            camera.expose_due(exposed_s, 0, &truth, ReportedPosition::default());
+        }
+        poll_s
+            .iter()
+            .map(|&now_s| {
+                let indices = camera
+                    .finished(now_s)
+                    .into_iter()
+                    .filter_map(|m| match m {
+                        MavMessage::CAMERA_IMAGE_CAPTURED(c) => Some(c.image_index),
+                        _ => None,
+                    })
+                    .collect();
+                (now_s, indices)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn without_a_latency_every_finished_image_is_reported_at_the_next_poll() {
+        assert_eq!(reported_at(0.0, &[1.0, 2.0], &[2.1]), vec![(2.1, vec![0, 1])]);
+    }
+
+    #[test]
+    fn a_slow_camera_reports_each_image_its_latency_after_the_exposure_in_order() {
+        let polls = reported_at(5_000.0, &[1.0, 2.0], &[2.1, 6.0, 6.5, 7.1]);
+        assert_eq!(polls, vec![(2.1, vec![]), (6.0, vec![]), (6.5, vec![0]), (7.1, vec![1])]);
     }
 }

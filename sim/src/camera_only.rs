@@ -121,7 +121,7 @@ pub async fn spawn(config: SimConfig, scene: Arc<dyn SceneView>) -> Result<Camer
                     send(&socket, peer, followed.system_id, &mut sequence, &m).await;
                 }
             }
-            for m in camera.finished() {
+            for m in camera.finished(now) {
                 send(&socket, peer, followed.system_id, &mut sequence, &m).await;
             }
             if now >= heartbeat_due {

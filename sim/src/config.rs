@@ -68,6 +68,11 @@ pub struct CameraConfig {
     pub trigger_latency_ms: f64,
     /// Probability that a capture fails (capture_result 0, no file).
     pub failure_probability: f64,
+    /// Time from the exposure until the camera reports the image
+    /// (CAMERA_IMAGE_CAPTURED), simulated milliseconds, when longer than the
+    /// render: a camera whose storage writes are slow. 0: the report goes
+    /// out as soon as the image is rendered and written.
+    pub report_latency_ms: f64,
     /// Where images are written; a temporary folder when unset.
     pub image_dir: Option<PathBuf>,
     /// `jpg` or `png`.
@@ -88,6 +93,7 @@ impl Default for CameraConfig {
             mount_offset_frd_m: [0.1, 0.0, 0.05],
             trigger_latency_ms: 30.0,
             failure_probability: 0.0,
+            report_latency_ms: 0.0,
             image_dir: None,
             format: "jpg".to_string(),
             supersampling: 1,

@@ -311,7 +311,7 @@ impl EventLoop {
                     }
                 }
             }
-            let finished = self.camera.as_mut().map(CameraComponent::finished).unwrap_or_default();
+            let finished = self.camera.as_mut().map(|c| c.finished(simulated)).unwrap_or_default();
             for message in finished {
                 self.send(CAMERA_COMPONENT, &message).await;
             }
