@@ -30,7 +30,7 @@ use twinspect::mission::planner::{self, MissionPlan};
 use twinspect::mission::spec::MissionSpec;
 use twinspect::vehicle::telemetry::TelemetryState;
 use twinspect::vehicle::{Vehicle, VehicleConfig};
-use twinspect_sim::config::SimConfig;
+use twinspect_sim::config::{CameraConfig, SimConfig};
 use twinspect_sim::runner::{SimHandle, SimVehicle};
 use twinspect_sim::world::{Scene, Variant};
 
@@ -412,7 +412,7 @@ async fn through_20_percent_packet_loss_each_way_every_capture_is_stored_once() 
     let faults = twinspect_sim::faults::LinkFaults { loss: 0.2, ..Default::default() };
     // Lost reports are re-requested, lost commands retried; should the
     // re-shoots cost the battery, a second sortie finishes the coverage.
-    fly_until_complete(&plan, &dataset_dir, |sortie| SimConfig {
+    let summaries = fly_until_complete(&plan, &dataset_dir, |sortie| SimConfig {
         time_scale: 5.0,
         seed: 7 + sortie as u64,
         faults_in: faults.clone(),
@@ -421,6 +421,11 @@ async fn through_20_percent_packet_loss_each_way_every_capture_is_stored_once() 
     })
     .await;
     assert_every_capture_once(&plan, &dataset_dir);
+    // The summaries' re-shoots are exactly the frames the dataset flags.
+    let dataset = Dataset::resume(&dataset_dir, None).unwrap();
+    let flagged: BTreeSet<usize> = dataset.frames().iter().filter(|f| f.reshot).map(|f| f.capture_index).collect();
+    let summarised: BTreeSet<usize> = summaries.iter().flat_map(|s| s.reshot.clone()).collect();
+    assert_eq!(flagged, summarised);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -690,6 +695,32 @@ async fn the_sim_dog_mission_reports_over_mqtt_through_a_broker_restart_and_obey
     captures.dedup();
     assert_eq!(captures.len(), plan.captures.len(), "one capture event per stored frame");
     sim.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_camera_reporting_after_each_rings_grace_loses_no_frame_and_no_late_report_counts_as_a_reshoot() {
+    // Every image is reported 20 simulated seconds after its exposure (a
+    // slow card), longer than a ring's grace (1.5 s of the agent's clock,
+    // 12 s at time scale 8): each ring ends with its last shots missing, so
+    // the agent holds and re-shoots them, the last ring's from the hold
+    // before the landing; the originals report meanwhile and are stored
+    // first (the re-shoots' own images come later and are duplicates).
+    let plan = plan_of("sim-chair");
+    let camera = CameraConfig { report_latency_ms: 20_000.0, ..CameraConfig::default() };
+    let sim = spawn_scene(&plan, "chair", SimConfig { time_scale: 8.0, camera, ..SimConfig::default() }).await;
+    let vehicle = connect(&sim).await;
+    let out = tempfile::tempdir().unwrap();
+    let dataset_dir = out.path().join("capture");
+    let summary = fly(vehicle, fly_config(plan.clone(), &dataset_dir), None).await.unwrap();
+    let truth: TruthFile =
+        serde_json::from_str(&std::fs::read_to_string(sim.image_dir.join("truth.json")).unwrap()).unwrap();
+    sim.shutdown().await;
+    assert_single_sortie_complete(&summary, &plan, &dataset_dir);
+    assert!(truth.frames.len() > plan.captures.len(), "no re-shoot was flown: {} images", truth.frames.len());
+    // Every stored frame is an original exposure: none is a re-shoot.
+    assert_eq!(summary.reshot, Vec::<usize>::new());
+    let dataset = Dataset::resume(&dataset_dir, None).unwrap();
+    assert!(dataset.frames().iter().all(|f| !f.reshot), "a late original flagged as re-shot");
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -169,7 +169,8 @@ pub struct FrameRecord {
     pub sync_residual_m: Option<f64>,
     /// Angle between the pose sources at exposure, degrees, if both existed.
     pub sync_residual_deg: Option<f64>,
-    /// Whether this capture was shot again (an earlier try was rejected).
+    /// Whether this frame comes from a re-shoot (exposed after the re-shoot
+    /// was commanded; a late report of the original exposure is not one).
     pub reshot: bool,
 }
 

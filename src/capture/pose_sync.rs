@@ -300,6 +300,12 @@ impl PoseBuffer {
         self.positions.len() == 0
     }
 
+    /// The vehicle time of the newest position sample, ms: "now" on the
+    /// vehicle's clock, which exposure times are on too.
+    pub fn latest_position_ms(&self) -> Option<f64> {
+        self.positions.samples.back().map(|s| s.time_ms)
+    }
+
     /// The vehicle pose at `time_boot_ms` (vehicle clock, fractional ms).
     pub fn vehicle_at(&self, time_boot_ms: f64) -> Result<VehiclePose, SyncError> {
         let position_enu_m = self.positions.smoothed(time_boot_ms, SMOOTHING_HALF_WINDOW_MS, self.max_gap_ms)?;

@@ -312,8 +312,6 @@ pub struct FlightState {
     reshoot_attempts: BTreeMap<usize, u32>,
     /// Captures given up on.
     pub given_up: BTreeSet<usize>,
-    /// Captures that were re-shot successfully.
-    pub reshot: BTreeSet<usize>,
     /// The first capture not stored when the flight ended early: where the
     /// next sortie starts.
     pub resume_capture: Option<usize>,
@@ -333,7 +331,6 @@ impl FlightState {
             reshoot_queue: Vec::new(),
             reshoot_attempts: BTreeMap::new(),
             given_up: BTreeSet::new(),
-            reshot: BTreeSet::new(),
             resume_capture: None,
         };
         (state, vec![Action::Preflight])
@@ -392,9 +389,6 @@ impl FlightState {
             Event::MissionProgress { current_seq } => self.on_progress(current_seq, now_s, &mut actions),
             Event::FrameStored { capture_index } => {
                 self.stored.insert(capture_index);
-                if self.reshoot_attempts.contains_key(&capture_index) {
-                    self.reshot.insert(capture_index);
-                }
             }
             Event::ReshootDone { capture_index } => self.on_reshoot_done(capture_index, &mut actions),
             Event::Mode(mode) => self.on_mode(mode, &mut actions),
@@ -766,7 +760,6 @@ mod tests {
         let actions = s.step(Event::ReshootDone { capture_index: 1 }, 20.0);
         assert_eq!(actions, vec![Action::ResumeMission { seq: 7 }]);
         assert_eq!(s.phase, Phase::Surveying);
-        assert!(s.reshot.contains(&1));
     }
 
     #[test]
@@ -866,7 +859,7 @@ mod tests {
         // The ring is still reported once its grace is over, and nothing is re-shot.
         let actions = s.step(Event::Tick, 60.0 + RESHOOT_GRACE_S);
         assert_eq!(kinds(&actions), vec!["ring_complete"]);
-        assert!(s.reshot.is_empty());
+        assert!(!actions.iter().any(|a| matches!(a, Action::Reshoot { .. })), "{actions:?}");
     }
 
     #[test]
@@ -889,7 +882,7 @@ mod tests {
         s.step(Event::FrameStored { capture_index: 5 }, 80.0);
         let actions = s.step(Event::ReshootDone { capture_index: 5 }, 80.0);
         assert_eq!(actions, vec![Action::ResumeMission { seq: 13 }]);
-        assert_eq!(s.reshot, [4, 5].into_iter().collect());
+        assert_eq!(s.phase, Phase::Landing);
     }
 
     #[test]

@@ -30,6 +30,7 @@ use serde_json::json;
 use tokio::sync::{broadcast, mpsc};
 
 use super::preflight;
+use super::reshots::ReshootLog;
 use super::sortie::{SortieMission, follow, next_sortie};
 use super::state::{Action, Event, FlightState, Operator, Phase};
 use super::watch::Watcher;
@@ -284,7 +285,12 @@ pub async fn fly(
                     dataset.start_sortie(mission.sortie.index, now_utc_us())?;
                     jobs.push(Action::Upload, &context, &job_tx);
                 }
-                other => jobs.push(other, &context, &job_tx),
+                other => {
+                    if let Action::Reshoot { capture_index } = other {
+                        images.reshoots.commanded(capture_index, buffer.latest_position_ms());
+                    }
+                    jobs.push(other, &context, &job_tx)
+                }
             }
         }
         let phase_name = state.phase.name().to_string();
@@ -351,7 +357,7 @@ pub async fn fly(
         sortie_captures: mission.plan.captures().count(),
         stored: dataset.frames().len(),
         planned: plan.captures.len(),
-        reshot: state.reshot.iter().copied().collect(),
+        reshot: images.reshoots.reshot().collect(),
         given_up: state.given_up.iter().copied().collect(),
         resume_capture: state.resume_capture,
         unmatched_images: images.unmatched,
@@ -601,6 +607,7 @@ struct ImageLog {
     handled: BTreeSet<i32>,
     unmatched: usize,
     fallback: usize,
+    reshoots: ReshootLog,
 }
 
 impl ImageLog {
@@ -688,7 +695,7 @@ impl ImageLog {
                 pose_source: tagged.source,
                 sync_residual_m: tagged.residual.map(|r| r.0),
                 sync_residual_deg: tagged.residual.map(|r| r.1),
-                reshot: matches!(state.phase, Phase::Reshooting { .. }),
+                reshot: self.reshoots.is_reshoot(capture_index, f64::from(image.time_boot_ms)),
             };
             if let Some((m, deg)) = tagged.residual
                 && (m > 0.5 || deg > 2.0 * MAX_GIMBAL_DISAGREEMENT_DEG)
@@ -722,6 +729,7 @@ impl ImageLog {
                 );
             }
             if outcome == AddOutcome::Added {
+                self.reshoots.stored(capture_index, f64::from(image.time_boot_ms));
                 pending.extend(state.step(Event::FrameStored { capture_index }, now_s));
                 pending.push(Action::Report {
                     kind: "capture".into(),
