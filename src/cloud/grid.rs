@@ -20,7 +20,7 @@ use nalgebra::Point3;
 use rayon::prelude::*;
 use rustc_hash::FxHashMap;
 
-use super::{CloudError, Neighbour};
+use super::{Aabb, CloudError, Neighbour};
 
 /// Integer cell coordinates.
 type Key = [i32; 3];
@@ -49,7 +49,7 @@ impl NeighbourGrid {
         if u32::try_from(positions.len()).is_err() {
             return Err(invalid(format!("{} points exceed the grid's limit of {}", positions.len(), u32::MAX)));
         }
-        let Some(first) = positions.first() else {
+        let Some(Aabb { min: lo, max: hi }) = Aabb::of_points(positions) else {
             return Ok(Self {
                 cell_m,
                 origin: Point3::origin(),
@@ -58,7 +58,6 @@ impl NeighbourGrid {
                 indices: Vec::new(),
             });
         };
-        let (lo, hi) = positions.iter().fold((*first, *first), |(lo, hi), p| (lo.inf(p), hi.sup(p)));
         if !(lo.iter().chain(hi.iter()).all(|c| c.is_finite())) {
             return Err(invalid("a position is not finite".into()));
         }

@@ -183,6 +183,13 @@ pub struct Aabb {
 }
 
 impl Aabb {
+    /// The smallest box holding `points`, or `None` when there are none.
+    pub fn of_points(points: &[Point3<f64>]) -> Option<Aabb> {
+        let first = *points.first()?;
+        let (min, max) = points.iter().fold((first, first), |(lo, hi), p| (lo.inf(p), hi.sup(p)));
+        Some(Aabb { min, max })
+    }
+
     /// Edge lengths.
     pub fn extent_m(&self) -> Vector3<f64> {
         self.max - self.min
@@ -279,9 +286,7 @@ impl PointCloud {
 
     /// The axis-aligned bounds, or `None` for an empty cloud.
     pub fn bounds(&self) -> Option<Aabb> {
-        let first = *self.positions.first()?;
-        let (min, max) = self.positions.iter().fold((first, first), |(lo, hi), p| (lo.inf(p), hi.sup(p)));
-        Some(Aabb { min, max })
+        Aabb::of_points(&self.positions)
     }
 
     /// The mean position, or `None` for an empty cloud. Summed relative to

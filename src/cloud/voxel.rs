@@ -12,7 +12,7 @@
 use nalgebra::{Point3, Vector3};
 use rayon::prelude::*;
 
-use super::{CloudError, PointCloud, ScalarField};
+use super::{Aabb, CloudError, PointCloud, ScalarField};
 
 /// Points sharing a voxel: `order[starts[g]..starts[g + 1]]` are the indices
 /// of group `g`, ascending.
@@ -54,10 +54,9 @@ pub fn group(positions: &[Point3<f64>], voxel_size_m: f64) -> Result<VoxelGroups
             message: format!("{} points exceed the downsampler's limit of {}", positions.len(), u32::MAX),
         });
     }
-    let Some(first) = positions.first() else {
+    let Some(Aabb { min, max }) = Aabb::of_points(positions) else {
         return Ok(VoxelGroups { order: Vec::new(), starts: vec![0] });
     };
-    let (min, max) = positions.iter().fold((*first, *first), |(lo, hi), p| (lo.inf(p), hi.sup(p)));
     if !(min.iter().chain(max.iter()).all(|c| c.is_finite())) {
         return Err(CloudError::InvalidParameter { parameter: "positions", message: "non-finite coordinates".into() });
     }

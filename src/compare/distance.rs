@@ -26,7 +26,7 @@ use nalgebra::{Point3, Vector3};
 use rayon::prelude::*;
 
 use crate::cloud::grid::NeighbourGrid;
-use crate::cloud::{Neighbour, SpatialIndex};
+use crate::cloud::{Aabb, Neighbour, SpatialIndex};
 
 /// Queries per rayon task.
 const GRAIN: usize = 512;
@@ -199,10 +199,9 @@ pub fn measure_all(
 /// Indices of `points` sorted along a Z-order curve over their bounding box
 /// (21 bits an axis), ties by index: a deterministic, cache-friendly order.
 pub fn morton_order(points: &[Point3<f64>]) -> Vec<u32> {
-    let Some(first) = points.first() else {
+    let Some(Aabb { min: lo, max: hi }) = Aabb::of_points(points) else {
         return Vec::new();
     };
-    let (lo, hi) = points.iter().fold((*first, *first), |(lo, hi), p| (lo.inf(p), hi.sup(p)));
     let extent = (hi - lo).max().max(f64::MIN_POSITIVE);
     let scale = ((1u64 << 21) - 1) as f64 / extent;
     let spread = |v: f64| -> u64 {

@@ -40,7 +40,7 @@ use nalgebra::{Matrix4, Point3, Similarity3, Translation3, UnitQuaternion, Vecto
 use rayon::prelude::*;
 
 use crate::cloud::stats::median;
-use crate::cloud::{CloudError, PointCloud, SpatialIndex, normals, voxel};
+use crate::cloud::{Aabb, CloudError, PointCloud, SpatialIndex, normals, voxel};
 
 /// Fewest points a cloud may have (after downsampling, a similarity needs
 /// at least three pairs; fewer than this cannot be trusted).
@@ -606,15 +606,7 @@ const SETTLED_MOTION_IN_SCALES: f64 = 0.01;
 /// The eight corners of the points' axis-aligned bounding box (all at the
 /// origin for no points).
 fn box_corners(points: &[Point3<f64>]) -> [Point3<f64>; 8] {
-    let first = points.first().copied().unwrap_or_else(Point3::origin);
-    let (lo, hi) = points.iter().fold((first, first), |(lo, hi), p| (lo.inf(p), hi.sup(p)));
-    std::array::from_fn(|i| {
-        Point3::new(
-            if i & 1 == 0 { lo.x } else { hi.x },
-            if i & 2 == 0 { lo.y } else { hi.y },
-            if i & 4 == 0 { lo.z } else { hi.z },
-        )
-    })
+    Aabb::of_points(points).map_or([Point3::origin(); 8], |b| b.corners())
 }
 
 /// The farthest that any point of the box with these corners moves from
