@@ -119,6 +119,12 @@ impl View {
         self.camera_from_world.rotation.inverse() * Vector3::z()
     }
 
+    /// The camera's axes in the world, as the columns of a matrix (what
+    /// turns a ray in camera coordinates into a world direction).
+    pub fn world_from_camera_rotation(&self) -> Matrix3<f64> {
+        self.camera_from_world.rotation.inverse().to_rotation_matrix().into_inner()
+    }
+
     /// An imageless view of `camera` at `eye` looking at `target` (image rows
     /// downwards, world z up), for tests of the geometry.
     #[cfg(test)]

@@ -6,7 +6,6 @@
 //! point survives only where neighbour views rendered the same surface),
 //! the statistical outlier filter, and normals from the density gradient.
 
-use nalgebra::Matrix3;
 use rayon::prelude::*;
 
 use super::render::Field;
@@ -35,7 +34,7 @@ pub struct ViewRender {
 /// Renders every pixel of `view` with the exposure `exposure` (gain RGB, offset RGB).
 pub fn render_view(field: &Field, view: &View, near_m: f64, exposure: &[f32; 6]) -> ViewRender {
     let (width, height) = (view.camera.width_px as usize, view.camera.height_px as usize);
-    let world_from_camera: Matrix3<f64> = view.camera_from_world.rotation.inverse().to_rotation_matrix().into_inner();
+    let world_from_camera = view.world_from_camera_rotation();
     let centre = view.centre();
     let rows: Vec<Vec<([f32; 3], f32, f32)>> = (0..height)
         .into_par_iter()
@@ -103,7 +102,7 @@ pub fn depth_maps(field: &Field, views: &[View], volume: &Aabb, progress: &dyn P
         }
         let (width, height) = (view.camera.width_px as usize, view.camera.height_px as usize);
         let world_from_camera = view.camera_from_world.inverse();
-        let rotation = world_from_camera.rotation.to_rotation_matrix().into_inner();
+        let rotation = view.world_from_camera_rotation();
         let centre_m = view.centre();
         let depth_m: Vec<f32> = (0..width * height)
             .into_par_iter()

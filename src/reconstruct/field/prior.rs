@@ -61,7 +61,7 @@ impl Prior {
             .fold(
                 || (vec![0u8; lattice.len()], Occupancy::from_fn(lattice.len(), |_| false), Vec::new()),
                 |(mut votes, mut seen, mut crossed), (view, map)| {
-                    let world_from_camera = view.camera_from_world.rotation.inverse().to_rotation_matrix().into_inner();
+                    let world_from_camera = view.world_from_camera_rotation();
                     let origin = view.centre();
                     for y in (0..map.height).step_by(CARVE_STRIDE_PX) {
                         for x in (0..map.width).step_by(CARVE_STRIDE_PX) {

@@ -121,11 +121,7 @@ pub fn train(
 ) -> Option<(Field, TrainReport)> {
     let training: Vec<TrainingView> = views
         .iter()
-        .map(|v| TrainingView {
-            view: v,
-            world_from_camera: v.camera_from_world.rotation.inverse().to_rotation_matrix().into_inner(),
-            centre: v.centre(),
-        })
+        .map(|v| TrainingView { view: v, world_from_camera: v.world_from_camera_rotation(), centre: v.centre() })
         .collect();
     let longest_m = (inner.max - inner.min).max();
     let final_voxel_m = longest_m / params.final_points as f64;
