@@ -78,7 +78,8 @@ fn the_reconstruct_command_writes_a_ply_and_refuses_a_capture_with_no_usable_fra
     let scene = Scene::builtin("dog", Variant::Reference).unwrap();
     let dir = tempfile::tempdir().unwrap();
     capture(&scene, 18, 160, 120, dir.path());
-    let out = dir.path().join("dog.ply");
+    // Into a folder that does not exist yet: the command makes it.
+    let out = dir.path().join("models").join("dog.ply");
     let b = structure_bounds(&scene);
     let bounds = format!("{},{},{},{},{},{}", b.min.x, b.min.y, b.min.z, b.max.x, b.max.y, b.max.z);
     let status = std::process::Command::new(env!("CARGO_BIN_EXE_twinspect"))

@@ -155,6 +155,11 @@ pub fn run(args: &ReconstructArgs) -> anyhow::Result<()> {
         (None, None) => BoundsSource::Auto,
     };
     let options = ReconstructOptions::new(args.preset, bounds);
+    // The cloud's folder before minutes of work, not after: a missing one
+    // is made, one that cannot be is an error now.
+    if let Some(parent) = args.out.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(parent).with_context(|| format!("creating {} for --out", parent.display()))?;
+    }
     let progress = Bar::with_ctrl_c();
     if args.refine {
         let summary = super::refine::refine_in_place(&args.capture_dir, &args.adjustment, &progress)?;
