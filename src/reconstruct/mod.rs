@@ -32,7 +32,7 @@ use mvs::MvsParams;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Preset {
-    /// Images at most 320 px, 48 depth planes.
+    /// Images at most 320 px, 96 depth planes.
     Fast,
     /// Images at most 640 px, 96 depth planes.
     Standard,
@@ -54,7 +54,11 @@ impl Preset {
     pub fn mvs(self) -> MvsParams {
         let base = MvsParams::default();
         match self {
-            Preset::Fast => MvsParams { depth_planes: 48, window_radius: 2, ..base },
+            // 96 planes, not 48: with 48 the simulator tower's 12 cm dent came
+            // out 5.4 cm deep at its centre (8.5 cm with 96) and σ̂ 12.8 mm
+            // (9.4 mm), so the dent was lost in the noise. The depth maps cost
+            // 1.6× as much (tower: 38 → 61 s a flight on 2 cores).
+            Preset::Fast => MvsParams { depth_planes: 96, window_radius: 2, ..base },
             Preset::Standard => base,
             Preset::High => MvsParams { depth_planes: 160, neighbours: 6, best_of: 3, ..base },
         }
