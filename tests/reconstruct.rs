@@ -69,8 +69,7 @@ fn multi_view_stereo_of_the_tower_lies_on_the_truth_mesh_and_covers_what_the_cam
     let footprint = result.pixel_footprint_m;
     assert!(footprint < to_centre_m_px && footprint > 0.5 * to_centre_m_px, "{footprint} against {to_centre_m_px}");
     // The cloud records what it resolves: one matching window at that footprint.
-    let window_px = (2 * options.mvs.window_radius + 1) as f64;
-    assert_eq!(result.cloud.resolution_m, Some(window_px * footprint));
+    assert_eq!(result.cloud.resolution_m, Some(options.mvs.window_px() as f64 * footprint));
 }
 
 #[test]

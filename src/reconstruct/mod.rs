@@ -261,8 +261,7 @@ pub fn reconstruct_mvs(
     // A depth comes from a whole matching window: nothing narrower than one
     // window on the surface is resolved sideways (the comparison's least
     // defect side follows from this, see `inspection`).
-    let window_px = 2 * options.mvs.window_radius + 1;
-    cloud.resolution_m = (pixel_footprint_m > 0.0).then_some(window_px as f64 * pixel_footprint_m);
+    cloud.resolution_m = (pixel_footprint_m > 0.0).then_some(options.mvs.window_px() as f64 * pixel_footprint_m);
     let fuse_s = started.elapsed().as_secs_f64();
     progress.advance();
     Ok(Reconstruction {

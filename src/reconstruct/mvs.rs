@@ -45,6 +45,13 @@ pub struct MvsParams {
     pub max_angle_deg: f64,
 }
 
+impl MvsParams {
+    /// The matching window's side, pixels.
+    pub fn window_px(&self) -> usize {
+        2 * self.window_radius + 1
+    }
+}
+
 impl Default for MvsParams {
     fn default() -> Self {
         MvsParams {
@@ -179,7 +186,7 @@ pub fn depth_map(views: &[View], r: usize, bounds: &Bounds, params: &MvsParams) 
         return empty;
     }
     let mut depth_map = empty;
-    let window = ((2 * params.window_radius + 1).pow(2)) as f32;
+    let window = params.window_px().pow(2) as f32;
     let (mut scratch, mut sum_i, mut sum_ii) = (Vec::new(), Vec::new(), Vec::new());
     // Only the part of the image where the volume is: the sweep's cost
     // follows the structure's size in the image, not the image's.
@@ -214,7 +221,7 @@ pub fn depth_map(views: &[View], r: usize, bounds: &Bounds, params: &MvsParams) 
     let (mut sum_j, mut sum_jj, mut sum_ij) = (Vec::new(), Vec::new(), Vec::new());
     // A window is whole in the neighbour when its warped centre is this far
     // inside (neighbours see the surface at a similar scale, at most ~2×).
-    let margin = (2 * params.window_radius + 1) as f32;
+    let margin = params.window_px() as f32;
     for k in 0..planes {
         let inverse_depth = inverse(k as f64);
         for (slot, (&n, (a, b))) in neighbours.iter().zip(&warps).enumerate() {
