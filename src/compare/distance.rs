@@ -157,7 +157,9 @@ pub enum SecondFit {
 pub const CLEARLY_MATCHED: f64 = 0.5;
 
 impl SecondFit {
-    fn skips(&self, nearest_m: f64, first: &LocalPlane) -> bool {
+    /// True when a query at `nearest_m` from its nearest point keeps its
+    /// first plane `first` (and so was measured without the centred plane).
+    pub fn skips(&self, nearest_m: f64, first: &LocalPlane) -> bool {
         match *self {
             SecondFit::Always => false,
             SecondFit::UnlessClearlyMatched { normal_m, roughness_multiplier } => {
@@ -171,7 +173,11 @@ impl SecondFit {
 
 /// Measures every query against the other cloud, in parallel, in query
 /// order. `k` ≥ 3 neighbours fit each plane; nothing farther than `cap_m`
-/// is searched for the nearest.
+/// is searched for the nearest. The same as [`measure`] query by query,
+/// but each point of the other cloud that is some query's nearest has its
+/// first plane fitted once: two independent samplings of a surface make
+/// about 60 % of the points someone's nearest, so this fits 40 % fewer
+/// first planes than one fit per query.
 pub fn measure_all(
     queries: &[Point3<f64>],
     other: &Other,
@@ -184,10 +190,33 @@ pub fn measure_all(
     // input this is several times faster at 1M points. Results go back to
     // query order.
     let order = morton_order(queries);
-    let measured: Vec<PointDistance> = order
+    let nearest: Vec<Option<Neighbour>> = order
         .par_iter()
         .with_min_len(GRAIN)
-        .map(|&i| measure(&queries[i as usize], other, k, cap_m, second_fit))
+        .map(|&i| other.index.nearest_within(&queries[i as usize], cap_m))
+        .collect();
+
+    // The distinct nearest points, fitted in Morton order of their own.
+    let mut feet: Vec<u32> = nearest.iter().flatten().map(|n| n.index as u32).collect();
+    feet.par_sort_unstable();
+    feet.dedup();
+    let foot_positions: Vec<Point3<f64>> = feet.iter().map(|&j| other.positions[j as usize]).collect();
+    let feet: Vec<u32> = morton_order(&foot_positions).into_iter().map(|s| feet[s as usize]).collect();
+    let mut slot = vec![u32::MAX; other.positions.len()];
+    for (s, &j) in feet.iter().enumerate() {
+        slot[j as usize] = s as u32;
+    }
+    let firsts: Vec<Option<NeighbourPlane>> =
+        feet.par_iter().with_min_len(GRAIN).map(|&j| NeighbourPlane::around(other, j as usize, k)).collect();
+
+    let measured: Vec<PointDistance> = order
+        .par_iter()
+        .zip(nearest.par_iter())
+        .with_min_len(GRAIN)
+        .map(|(&i, nearest)| {
+            let first = nearest.and_then(|n| firsts[slot[n.index] as usize]);
+            finish(&queries[i as usize], other, k, *nearest, first, second_fit)
+        })
         .collect();
     let mut out = vec![PointDistance { nearest: None, plane: None }; queries.len()];
     for (&i, d) in order.iter().zip(measured) {
@@ -227,8 +256,59 @@ pub fn morton_order(points: &[Point3<f64>]) -> Vec<u32> {
 
 /// Measures one query (see [`measure_all`]).
 pub fn measure(q: &Point3<f64>, other: &Other, k: usize, cap_m: f64, second_fit: SecondFit) -> PointDistance {
-    let other_positions = other.positions;
-    let Some(nearest) = other.index.nearest_within(q, cap_m) else {
+    let nearest = other.index.nearest_within(q, cap_m);
+    let first = nearest.and_then(|n| NeighbourPlane::around(other, n.index, k));
+    finish(q, other, k, nearest, first, second_fit)
+}
+
+/// A plane fitted to k neighbours of the other cloud. A query's first plane
+/// is the one through the neighbours of its nearest point, and so depends on
+/// that point only.
+#[derive(Debug, Clone, Copy)]
+struct NeighbourPlane {
+    centroid: Point3<f64>,
+    /// The raw normal (what the projection uses).
+    normal: Vector3<f64>,
+    /// The normal oriented by the other cloud's normals or the convention.
+    oriented: Vector3<f64>,
+    roughness_m: f64,
+    radius_m: f64,
+}
+
+impl NeighbourPlane {
+    /// The plane through the k nearest neighbours of the other cloud's point `foot`.
+    fn around(other: &Other, foot: usize, k: usize) -> Option<Self> {
+        Self::through(other, &other.k_nearest(&other.positions[foot], k))
+    }
+
+    /// The plane through `neighbours` (of the other cloud), `None` for a
+    /// degenerate set; `radius_m` is the distance to the last of them.
+    fn through(other: &Other, neighbours: &[Neighbour]) -> Option<Self> {
+        let radius_m = neighbours.last().map_or(0.0, |n| n.distance_m());
+        let (centroid, normal, roughness_m) = fit_plane(neighbours.iter().map(|n| &other.positions[n.index]))?;
+        let oriented = orient(normal, other.normals.map(|ns| neighbours.iter().map(|n| &ns[n.index])));
+        Some(Self { centroid, normal, oriented, roughness_m, radius_m })
+    }
+
+    fn seen_from(&self, q: &Point3<f64>) -> LocalPlane {
+        LocalPlane {
+            signed_distance_m: self.oriented.dot(&(q - self.centroid)),
+            roughness_m: self.roughness_m,
+            radius_m: self.radius_m,
+        }
+    }
+}
+
+/// The measurement of `q` from its nearest point and that point's first plane.
+fn finish(
+    q: &Point3<f64>,
+    other: &Other,
+    k: usize,
+    nearest: Option<Neighbour>,
+    first: Option<NeighbourPlane>,
+    second_fit: SecondFit,
+) -> PointDistance {
+    let Some(nearest) = nearest else {
         return PointDistance { nearest: None, plane: None };
     };
     // Two fits. From a query offset by h the k nearest points of a surface
@@ -240,29 +320,15 @@ pub fn measure(q: &Point3<f64>, other: &Other, k: usize, cap_m: f64, second_fit:
     // point on the mean surface, whose neighbour ball is symmetric about
     // it), and fit the plane that is used to the k neighbours of p₀. Both
     // centres are on the surface, so both queries stay cheap.
-    let foot = &other_positions[nearest.index];
-    let plane = local_plane(q, other, &other.k_nearest(foot, k)).and_then(|(first, n0, c0)| {
-        if second_fit.skips(nearest.distance_m(), &first) {
-            return Some(first);
+    let plane = first.and_then(|first| {
+        let seen = first.seen_from(q);
+        if second_fit.skips(nearest.distance_m(), &seen) {
+            return Some(seen);
         }
-        let projected = q - n0 * n0.dot(&(q - c0));
-        local_plane(q, other, &other.k_nearest(&projected, k)).map(|(plane, _, _)| plane)
+        let projected = q - first.normal * first.normal.dot(&(q - first.centroid));
+        NeighbourPlane::through(other, &other.k_nearest(&projected, k)).map(|centred| centred.seen_from(q))
     });
     PointDistance { nearest: Some((nearest.distance_m(), nearest.index as u32)), plane }
-}
-
-/// The plane through `neighbours` (of the other cloud) as seen from `q`,
-/// with its raw normal and centroid.
-fn local_plane(
-    q: &Point3<f64>,
-    other: &Other,
-    neighbours: &[Neighbour],
-) -> Option<(LocalPlane, Vector3<f64>, Point3<f64>)> {
-    let radius_m = neighbours.last().map_or(0.0, |n| n.distance_m());
-    let (centroid, normal, rms) = fit_plane(neighbours.iter().map(|n| &other.positions[n.index]))?;
-    let oriented = orient(normal, other.normals.map(|ns| neighbours.iter().map(|n| &ns[n.index])));
-    let plane = LocalPlane { signed_distance_m: oriented.dot(&(q - centroid)), roughness_m: rms, radius_m };
-    Some((plane, normal, centroid))
 }
 
 /// The least-squares plane through `points`: (centroid, unit normal, RMS
@@ -329,6 +395,33 @@ mod tests {
             assert_eq!(a.nearest, b.nearest);
             assert!((pa.signed_distance_m - pb.signed_distance_m).abs() < 1e-12, "{pa:?} {pb:?}");
             assert!((pa.roughness_m - pb.roughness_m).abs() < 1e-12 && pa.radius_m == pb.radius_m);
+        }
+    }
+
+    #[test]
+    fn measuring_all_at_once_gives_each_querys_own_measurement() {
+        // Shared first planes must not change a single value: noisy surface,
+        // normals to orient by, queries on and off it and beyond the cap.
+        let mut rng = crate::rng::SplitMix64::new(4);
+        let surface: Vec<Point3<f64>> = (0..5_000)
+            .map(|_| {
+                let (x, y) = (rng.uniform(), rng.uniform());
+                Point3::new(x, y, 0.1 * (4.0 * y).cos() + 0.003 * rng.gaussian())
+            })
+            .collect();
+        let normals = vec![Vector3::z(); surface.len()];
+        let index = SpatialIndex::new(&surface).unwrap();
+        let other = tree_only(&surface, Some(&normals), &index);
+        let queries: Vec<Point3<f64>> = (0..2_000)
+            .map(|i| {
+                Point3::new(rng.uniform(), rng.uniform(), 0.1 + if i % 7 == 0 { 0.5 } else { 0.02 * rng.gaussian() })
+            })
+            .collect();
+        let second_fit = SecondFit::UnlessClearlyMatched { normal_m: 0.012, roughness_multiplier: 4.0 };
+        let all = measure_all(&queries, &other, 12, 0.3, second_fit);
+        assert!(all.iter().any(|d| d.nearest.is_none()) && all.iter().any(|d| d.plane.is_some()));
+        for (q, d) in queries.iter().zip(&all) {
+            assert_eq!(*d, measure(q, &other, 12, 0.3, second_fit), "{q:?}");
         }
     }
 
