@@ -41,6 +41,25 @@ fn least_side_from_resolution_m(reference: &PointCloud, current_aligned: &PointC
     coarser.map_or(0.0, |r| MIN_DEFECT_RESOLUTIONS * r)
 }
 
+/// The automatic weak threshold of the hysteresis growth: growth
+/// ([`compare::WEAK_THRESHOLD_FRACTION`]) for clouds that record no
+/// resolution (scans, surveys, synthetic pairs), none (1) when either model
+/// records one. A reconstruction's rims are blurred across its matching
+/// window, so the points there deviate without the structure having moved,
+/// and growing into them adds false changes. Measured with growth at 0.75
+/// on one run of the demo's three model pairs, point precision fell from
+/// 0.972 / 0.979 / 0.981 to 0.941 / 0.964 / 0.955 (tower, dog, chair) for at
+/// most 0.036 of recall; on the synthetic lattice anchor growth raised
+/// recall from 0.888 to 0.950 (100k points) and from 0.949 to 0.972 (1M),
+/// precision staying at 0.995 and 0.982 (README).
+pub fn weak_fraction_for(reference: &PointCloud, current_aligned: &PointCloud) -> f64 {
+    if reference.resolution_m.is_some() || current_aligned.resolution_m.is_some() {
+        1.0
+    } else {
+        compare::WEAK_THRESHOLD_FRACTION
+    }
+}
+
 /// Everything that can go wrong comparing two files, naming the file at fault.
 #[derive(Debug, thiserror::Error)]
 pub enum InspectionError {
@@ -124,6 +143,9 @@ pub struct CompareOptions {
     /// (both clouds in the reference's frame), or 0 (the threshold alone)
     /// when neither file records one.
     pub min_defect_side_m: Option<f64>,
+    /// The hysteresis's weak threshold as a fraction of the strong one, in
+    /// (0, 1]; `None` chooses it from the models ([`weak_fraction_for`]).
+    pub weak_threshold_fraction: Option<f64>,
     /// Estimate a scale factor (false: rigid alignment, the clouds share a scale).
     pub estimate_scale: bool,
     /// Start ICP at the identity instead of the coarse alignment (clouds already roughly aligned).
@@ -138,6 +160,7 @@ impl Default for CompareOptions {
             threshold_m: None,
             min_defect_area_m2: None,
             min_defect_side_m: None,
+            weak_threshold_fraction: None,
             estimate_scale: true,
             start_at_identity: false,
             truth: None,
@@ -207,6 +230,8 @@ pub fn compare_files(
     params.min_defect_area_m2 = options.min_defect_area_m2;
     params.min_defect_side_m =
         options.min_defect_side_m.unwrap_or_else(|| least_side_from_resolution_m(&reference_cloud, &current_aligned));
+    params.weak_threshold_fraction =
+        options.weak_threshold_fraction.unwrap_or_else(|| weak_fraction_for(&reference_cloud, &current_aligned));
     let comparison = compare::compare(&reference_cloud, &current_aligned, &params)?;
     let compare_s = started.elapsed().as_secs_f64();
 
@@ -312,6 +337,40 @@ mod tests {
         assert_eq!(recorded, None);
         let bare = write("bare.ply", &pair.reference, None);
         assert_eq!(side_m(&bare, &scan, &options).0, 0.0);
+    }
+
+    #[test]
+    fn hysteresis_grows_changes_in_clouds_without_a_recorded_resolution_only_unless_told() {
+        use crate::compare::synthetic::{SyntheticParams, generate};
+        let dir = tempfile::tempdir().unwrap();
+        let pair = generate(&SyntheticParams { points_per_cloud: 6_000, ..SyntheticParams::default() });
+        let write = |name: &str, cloud: &PointCloud, resolution_m: Option<f64>| {
+            let path = dir.path().join(name);
+            cloud::ply::write(&path, &PointCloud { resolution_m, ..cloud.clone() }).unwrap();
+            path
+        };
+        let options = CompareOptions { estimate_scale: false, start_at_identity: true, ..CompareOptions::default() };
+        let fraction = |reference: &Path, current: &Path, options: &CompareOptions| {
+            let outcome = compare_files(reference, current, options).unwrap();
+            let (_, json) = outcome.files.iter().find(|(name, _)| name == "report.json").unwrap();
+            let report: serde_json::Value = serde_json::from_slice(json).unwrap();
+            let fraction = outcome.comparison.weak_threshold_fraction;
+            assert_eq!(report["threshold"]["weak_fraction"].as_f64(), Some(fraction));
+            let grown = &report["threshold"]["grown_points"];
+            let reported = grown["reference"].as_u64().unwrap() + grown["current"].as_u64().unwrap();
+            let counted = outcome.comparison.reference.grown_points + outcome.comparison.current.grown_points;
+            assert_eq!(reported, counted as u64);
+            (fraction, counted)
+        };
+        let (scan_reference, scan_current) =
+            (write("a.ply", &pair.reference, None), write("b.ply", &pair.current, None));
+        let (scans, grown) = fraction(&scan_reference, &scan_current, &options);
+        assert_eq!(scans, compare::WEAK_THRESHOLD_FRACTION);
+        assert!(grown > 0, "the pair's changes have rims to grow into");
+        let model = write("model.ply", &pair.current, Some(0.01));
+        assert_eq!(fraction(&scan_reference, &model, &options), (1.0, 0));
+        let told = CompareOptions { weak_threshold_fraction: Some(0.6), ..options.clone() };
+        assert_eq!(fraction(&scan_reference, &model, &told).0, 0.6);
     }
 
     #[test]

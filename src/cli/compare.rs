@@ -39,6 +39,12 @@ pub struct CompareFlags {
     /// writes it into its PLY), or 0 (the threshold alone) for clouds that record none.
     #[arg(long, conflicts_with = "min_defect_area_m2")]
     min_defect_side_m: Option<f64>,
+    /// Weak threshold of the hysteresis growth, as a fraction of the strong one, in (0, 1]:
+    /// points next to a change that pass it join the change; 1 turns the growth off.
+    /// Default: 0.75, or 1 when either model records its resolution (a reconstruction,
+    /// whose blurred rims growth would add).
+    #[arg(long)]
+    weak_threshold: Option<f64>,
     /// Rigid alignment only (the clouds share a scale).
     #[arg(long)]
     no_scale: bool,
@@ -66,6 +72,7 @@ impl CompareFlags {
             threshold_m: self.threshold_m,
             min_defect_area_m2: self.min_defect_area_m2,
             min_defect_side_m: self.min_defect_side_m,
+            weak_threshold_fraction: self.weak_threshold,
             estimate_scale: !self.no_scale,
             start_at_identity: self.aligned,
             truth,

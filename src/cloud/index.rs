@@ -160,6 +160,21 @@ impl SpatialIndex {
             .collect()
     }
 
+    /// The points within `radius_m` of `query`, in no particular order
+    /// (cheaper than [`SpatialIndex::within_radius`], which sorts).
+    pub fn within_radius_unsorted(&self, query: &Point3<f64>, radius_m: f64) -> Vec<Neighbour> {
+        let Some(tree) = self.tree_for(query) else {
+            return Vec::new();
+        };
+        if radius_m.is_nan() || radius_m < 0.0 {
+            return Vec::new();
+        }
+        tree.within_unsorted::<SquaredEuclidean>(&[query.x, query.y, query.z], radius_m * radius_m)
+            .into_iter()
+            .map(|n| Neighbour { index: n.item as usize, distance_sq_m2: n.distance })
+            .collect()
+    }
+
     /// [`SpatialIndex::nearest`] for every query, in parallel, in query order.
     pub fn nearest_batch(&self, queries: &[Point3<f64>]) -> Vec<Option<Neighbour>> {
         queries.par_iter().with_min_len(BATCH_GRAIN).map(|q| self.nearest(q)).collect()

@@ -24,8 +24,12 @@
 //!    threshold multiplier: the plane test finds a dent of a few σ over an
 //!    area that the nearest-neighbour distance alone loses in the sampling
 //!    gaps, and a rough neighbourhood (an edge, a corner) raises its own bar.
-//! 4. [`cluster`] — grid DBSCAN of each cloud's over-threshold points.
-//! 5. [`defect`] — clusters named missing / added / displaced / deformed,
+//! 4. [`hysteresis`] — growth of the over-threshold points into their
+//!    neighbours that pass a weak threshold (a fraction of both bars,
+//!    default 3/4): a change's rim, where its displacement falls through
+//!    the strong threshold, joins the change; noise does not.
+//! 5. [`cluster`] — grid DBSCAN of each cloud's over-threshold points.
+//! 6. [`defect`] — clusters named missing / added / displaced / deformed,
 //!    with centroid, oriented box, area and deviations. A defect must cover
 //!    at least the *significant area* — a square of a few normal thresholds
 //!    on a side (and at least of the smallest side the models resolve,
@@ -34,7 +38,7 @@
 //!    did not) are indistinguishable from its noise. A point is *changed*
 //!    when it belongs to a defect; over-threshold strays that form no
 //!    significant cluster are noise and stay unchanged.
-//! 6. [`metrics`] — precision and recall against per-point ground truth.
+//! 7. [`metrics`] — precision and recall against per-point ground truth.
 //!
 //! Also [`synthetic`]: the generator of test pairs with known changes.
 //!
@@ -44,6 +48,7 @@
 pub mod cluster;
 pub mod defect;
 pub mod distance;
+pub mod hysteresis;
 pub mod metrics;
 pub mod synthetic;
 pub mod threshold;
@@ -157,6 +162,11 @@ pub struct CompareParams {
     /// either way (tested); the matched points' reported deviations then
     /// all come from the centred plane, at up to 1.7× the time.
     pub exact_planes: bool,
+    /// The weak threshold of the hysteresis growth, as a fraction of both
+    /// bars (T_nn and max(T_n, m · r)), in (0, 1] (default 0.75: 3σ̂ at the
+    /// default multiplier of 4). 1 grows nothing. Growth reaches as far as
+    /// the clustering's ε from a point already over threshold.
+    pub weak_threshold_fraction: f64,
 }
 
 impl Default for CompareParams {
@@ -172,6 +182,7 @@ impl Default for CompareParams {
             min_defect_side_thresholds: 4.0,
             min_defect_side_m: 0.0,
             exact_planes: false,
+            weak_threshold_fraction: WEAK_THRESHOLD_FRACTION,
         }
     }
 }
@@ -209,6 +220,12 @@ impl CompareParams {
                 message: format!("{} is not a length ≥ 0", self.min_defect_side_m),
             });
         }
+        if !(self.weak_threshold_fraction > 0.0 && self.weak_threshold_fraction <= 1.0) {
+            return Err(CompareError::InvalidParameter {
+                parameter: "weak_threshold_fraction",
+                message: format!("{} is not in (0, 1]", self.weak_threshold_fraction),
+            });
+        }
         positive("cap multiplier", self.threshold.cap_multiplier)?;
         positive("cluster_eps_spacings", self.cluster_eps_spacings)?;
         if let Some(eps) = self.cluster_eps_m {
@@ -240,8 +257,11 @@ pub struct CloudComparison {
     /// T_nn (saturated at the search cap), otherwise |d_n| (or d_nn where no
     /// plane could be fitted).
     pub deviation_m: Vec<f64>,
-    /// Over threshold (before clustering).
+    /// Over threshold (before clustering): over the strong threshold, or
+    /// grown into by hysteresis.
     pub over_threshold: Vec<bool>,
+    /// How many of the over-threshold points only the hysteresis growth made so.
+    pub grown_points: usize,
     /// Part of a defect.
     pub changed: Vec<bool>,
     /// The defect's id, or −1.
@@ -285,6 +305,8 @@ pub struct Comparison {
     pub min_defect_side_m: f64,
     /// k of the plane fits.
     pub neighbours: usize,
+    /// The weak threshold of the hysteresis growth, as a fraction of the strong.
+    pub weak_threshold_fraction: f64,
     /// Reference → current.
     pub reference: CloudComparison,
     /// Current → reference.
@@ -356,20 +378,59 @@ pub fn compare(
     );
 
     let label = |d: &[PointDistance]| -> (Vec<bool>, Vec<f64>) {
-        d.par_iter().map(|d| (over_threshold(d, &threshold, m), deviation_m(d, &threshold))).unzip()
+        d.par_iter().map(|d| (over_threshold(d, &threshold, m, 1.0), deviation_m(d, &threshold))).unzip()
     };
-    let ((ref_over, ref_dev), (cur_over, cur_dev)) = rayon::join(|| label(&ref_d), || label(&cur_d));
+    let ((mut ref_over, mut ref_dev), (mut cur_over, mut cur_dev)) = rayon::join(|| label(&ref_d), || label(&cur_d));
+    let mut ref_d = ref_d;
+    let mut cur_d = cur_d;
     // The density of each cloud, seen from the other cloud's k-NN balls
     // around points on its surface: the sample's centred planes (a first
     // plane's ball is centred on a point of the cloud, and its k-th
     // neighbour is farther, by 6 % on the demo's dog).
     let sample_over =
-        |d: &[PointDistance]| -> Vec<bool> { d.iter().map(|d| over_threshold(d, &threshold, m)).collect() };
+        |d: &[PointDistance]| -> Vec<bool> { d.iter().map(|d| over_threshold(d, &threshold, m, 1.0)).collect() };
     let ref_area = area_per_point_m2(&pre_cur, &sample_over(&pre_cur), k);
     let cur_area = area_per_point_m2(&pre_ref, &sample_over(&pre_ref), k);
 
     let eps_m = params.cluster_eps_m.unwrap_or(params.cluster_eps_spacings * spacing_m);
     let eps_m = if eps_m > 0.0 { eps_m } else { threshold.gap_m };
+
+    // Hysteresis: a candidate that kept its first plane (which reads low by
+    // up to ~1σ where it clearly said matched) is measured again with the
+    // centred plane, and joins when it passes the weak bars.
+    let weak = params.weak_threshold_fraction;
+    let (ref_grown, cur_grown) = if weak < 1.0 {
+        let grow = |positions: &[Point3<f64>],
+                    index: &SpatialIndex,
+                    over: &[bool],
+                    measured: &[PointDistance],
+                    other: &distance::Other| {
+            hysteresis::grow(positions, index, over, eps_m, |i| {
+                let d = match (measured[i].nearest, measured[i].plane) {
+                    (Some((nn, _)), Some(first)) if second_fit.skips(nn, &first) => {
+                        distance::measure(&positions[i], other, k, cap_m, always)
+                    }
+                    _ => measured[i],
+                };
+                over_threshold(&d, &threshold, m, weak).then_some(d)
+            })
+        };
+        rayon::join(
+            || grow(ref_pos, &ref_index, &ref_over, &ref_d, &current_side),
+            || grow(cur_pos, &cur_index, &cur_over, &cur_d, &reference_side),
+        )
+    } else {
+        (Vec::new(), Vec::new())
+    };
+    for (grown, d, over, dev) in
+        [(&ref_grown, &mut ref_d, &mut ref_over, &mut ref_dev), (&cur_grown, &mut cur_d, &mut cur_over, &mut cur_dev)]
+    {
+        for &(i, measured) in grown {
+            d[i] = measured;
+            over[i] = true;
+            dev[i] = deviation_m(&measured, &threshold);
+        }
+    }
     let clustering =
         DbscanParams { eps_m, min_neighbours: params.min_core_neighbours, min_points: params.min_defect_points };
     let (ref_clusters, cur_clusters) =
@@ -401,13 +462,16 @@ pub fn compare(
         d.reference_points.iter().for_each(|&i| ref_id[i] = id);
         d.current_points.iter().for_each(|&i| cur_id[i] = id);
     }
-    let finish = |distances, deviation_m, over_threshold, defect_id: Vec<i32>, area_per_point_m2| CloudComparison {
-        distances,
-        deviation_m,
-        over_threshold,
-        changed: defect_id.iter().map(|&d| d >= 0).collect(),
-        defect_id,
-        area_per_point_m2,
+    let finish = |distances, deviation_m, over_threshold, grown_points, defect_id: Vec<i32>, area_per_point_m2| {
+        CloudComparison {
+            distances,
+            deviation_m,
+            over_threshold,
+            grown_points,
+            changed: defect_id.iter().map(|&d| d >= 0).collect(),
+            defect_id,
+            area_per_point_m2,
+        }
     };
     Ok(Comparison {
         threshold,
@@ -415,8 +479,9 @@ pub fn compare(
         min_defect_area_m2,
         min_defect_side_m: params.min_defect_side_m,
         neighbours: k,
-        reference: finish(ref_d, ref_dev, ref_over, ref_id, ref_area),
-        current: finish(cur_d, cur_dev, cur_over, cur_id, cur_area),
+        weak_threshold_fraction: weak,
+        reference: finish(ref_d, ref_dev, ref_over, ref_grown.len(), ref_id, ref_area),
+        current: finish(cur_d, cur_dev, cur_over, cur_grown.len(), cur_id, cur_area),
         defects,
     })
 }
@@ -458,6 +523,10 @@ fn significant(defects: Vec<Defect>, min_area_m2: f64) -> Vec<Defect> {
     defects.into_iter().filter(|d| d.area_m2 >= min_area_m2).enumerate().map(|(id, d)| Defect { id, ..d }).collect()
 }
 
+/// The default weak threshold of the hysteresis growth (see
+/// [`CompareParams::weak_threshold_fraction`]).
+pub const WEAK_THRESHOLD_FRACTION: f64 = 0.75;
+
 /// Points of each cloud measured to estimate the noise.
 const NOISE_SAMPLE_POINTS: usize = threshold::SAMPLE_POINTS;
 
@@ -496,12 +565,15 @@ fn noise_sigma_m(a: &[PointDistance], b: &[PointDistance]) -> f64 {
     }))
 }
 
-/// The labelling rule of the module doc, step 3.
-fn over_threshold(d: &PointDistance, t: &Threshold, roughness_multiplier: f64) -> bool {
+/// The labelling rule of the module doc, step 3, with both bars scaled by
+/// `fraction` (1: the strong threshold; less: the hysteresis's weak one).
+fn over_threshold(d: &PointDistance, t: &Threshold, roughness_multiplier: f64, fraction: f64) -> bool {
     match (d.nearest, d.plane) {
         (None, _) => true,
-        (Some((nn, _)), _) if nn > t.gap_m => true,
-        (Some(_), Some(p)) => p.signed_distance_m.abs() > t.normal_m.max(roughness_multiplier * p.roughness_m),
+        (Some((nn, _)), _) if nn > fraction * t.gap_m => true,
+        (Some(_), Some(p)) => {
+            p.signed_distance_m.abs() > fraction * t.normal_m.max(roughness_multiplier * p.roughness_m)
+        }
         (Some(_), None) => false,
     }
 }

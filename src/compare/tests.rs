@@ -6,7 +6,11 @@ use super::synthetic::{SyntheticPair, SyntheticParams, generate};
 use super::*;
 
 fn run(pair: &SyntheticPair) -> (Comparison, Metrics) {
-    let comparison = compare(&pair.reference, &pair.current, &CompareParams::default()).unwrap();
+    run_with(pair, &CompareParams::default())
+}
+
+fn run_with(pair: &SyntheticPair, params: &CompareParams) -> (Comparison, Metrics) {
+    let comparison = compare(&pair.reference, &pair.current, params).unwrap();
     let metrics = metrics::evaluate(
         &comparison,
         &pair.reference,
@@ -76,10 +80,32 @@ fn every_change_of_a_two_centimetre_noise_pair_is_found_with_high_point_precisio
     });
     let (comparison, metrics) = run(&pair);
     assert_changes_found(&pair, &comparison);
-    // Per-point decisions at σ = 2 cm leave a 12 cm dent only ~1.5σ of
-    // margin; recall here is 0.86 (see the module doc of `threshold`).
+    // The strong threshold at σ = 2 cm (4σ̂ ≈ 8.6 cm) leaves a 12 cm dent's
+    // taper and the changes' rims under it; the hysteresis growth brings
+    // recall here from 0.86 to 0.94 (next test).
     let p = metrics.points;
-    assert!(p.precision >= 0.98 && p.recall >= 0.85, "{p:?}\n{:?}\n{}", comparison.threshold, describe(&comparison));
+    assert!(p.precision >= 0.98 && p.recall >= 0.92, "{p:?}\n{:?}\n{}", comparison.threshold, describe(&comparison));
+}
+
+#[test]
+fn the_rims_of_the_changes_join_them_by_hysteresis_and_the_noise_around_them_does_not() {
+    let pair = generate(&SyntheticParams {
+        noise_sigma_m: 0.02,
+        points_per_cloud: 60_000,
+        truth_tolerance_m: 0.06,
+        ..Default::default()
+    });
+    let (grown, with) = run(&pair);
+    let (strong, without) =
+        run_with(&pair, &CompareParams { weak_threshold_fraction: 1.0, ..CompareParams::default() });
+    assert_eq!((strong.reference.grown_points, strong.current.grown_points), (0, 0));
+    assert!(grown.reference.grown_points > 0 && grown.current.grown_points > 0);
+    // Growth joins each change's rim to it and makes no defect of its own.
+    assert_eq!(grown.defects.len(), strong.defects.len(), "{}", describe(&grown));
+    let (w, s) = (with.points, without.points);
+    eprintln!("with growth {w:?}\nwithout {s:?}");
+    assert!(w.recall >= s.recall + 0.03, "recall {} with growth, {} without", w.recall, s.recall);
+    assert!(w.precision >= 0.98, "{w:?}");
 }
 
 #[test]

@@ -274,6 +274,11 @@ fn report_json(inputs: &ReportInputs<'_>) -> Value {
             "search_cap_m": t.search_cap_m,
             "min_defect_area_m2": inputs.comparison.min_defect_area_m2,
             "min_defect_side_m": inputs.comparison.min_defect_side_m,
+            "weak_fraction": inputs.comparison.weak_threshold_fraction,
+            "grown_points": {
+                "reference": inputs.comparison.reference.grown_points,
+                "current": inputs.comparison.current.grown_points,
+            },
         },
         "changed_points": {
             "reference": inputs.comparison.reference.changed.iter().filter(|c| **c).count(),
