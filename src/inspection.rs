@@ -303,21 +303,30 @@ mod tests {
         assert!(error.contains("\"yes\""), "{error}");
     }
 
+    /// Writes `cloud` as a PLY named `name` in `dir`, recording `resolution_m`.
+    fn write_with_resolution(dir: &Path, name: &str, cloud: &PointCloud, resolution_m: Option<f64>) -> PathBuf {
+        let path = dir.join(name);
+        cloud::ply::write(&path, &PointCloud { resolution_m, ..cloud.clone() }).unwrap();
+        path
+    }
+
+    fn report_json(outcome: &CompareOutcome) -> serde_json::Value {
+        let (_, json) = outcome.files.iter().find(|(name, _)| name == "report.json").unwrap();
+        serde_json::from_slice(json).unwrap()
+    }
+
     #[test]
     fn the_least_defect_side_follows_the_coarser_recorded_resolution_unless_given() {
         use crate::compare::synthetic::{SyntheticParams, generate};
         let dir = tempfile::tempdir().unwrap();
         let pair = generate(&SyntheticParams { points_per_cloud: 6_000, ..SyntheticParams::default() });
         let write = |name: &str, cloud: &PointCloud, resolution_m: Option<f64>| {
-            let path = dir.path().join(name);
-            cloud::ply::write(&path, &PointCloud { resolution_m, ..cloud.clone() }).unwrap();
-            path
+            write_with_resolution(dir.path(), name, cloud, resolution_m)
         };
         let options = CompareOptions { estimate_scale: false, start_at_identity: true, ..CompareOptions::default() };
         let side_m = |reference: &Path, current: &Path, options: &CompareOptions| {
             let outcome = compare_files(reference, current, options).unwrap();
-            let (_, json) = outcome.files.iter().find(|(name, _)| name == "report.json").unwrap();
-            let report: serde_json::Value = serde_json::from_slice(json).unwrap();
+            let report = report_json(&outcome);
             assert_eq!(report["threshold"]["min_defect_side_m"].as_f64(), Some(outcome.comparison.min_defect_side_m));
             (outcome.comparison.min_defect_side_m, report["inputs"]["current"]["resolution_m"].as_f64())
         };
@@ -345,15 +354,12 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let pair = generate(&SyntheticParams { points_per_cloud: 6_000, ..SyntheticParams::default() });
         let write = |name: &str, cloud: &PointCloud, resolution_m: Option<f64>| {
-            let path = dir.path().join(name);
-            cloud::ply::write(&path, &PointCloud { resolution_m, ..cloud.clone() }).unwrap();
-            path
+            write_with_resolution(dir.path(), name, cloud, resolution_m)
         };
         let options = CompareOptions { estimate_scale: false, start_at_identity: true, ..CompareOptions::default() };
         let fraction = |reference: &Path, current: &Path, options: &CompareOptions| {
             let outcome = compare_files(reference, current, options).unwrap();
-            let (_, json) = outcome.files.iter().find(|(name, _)| name == "report.json").unwrap();
-            let report: serde_json::Value = serde_json::from_slice(json).unwrap();
+            let report = report_json(&outcome);
             let fraction = outcome.comparison.weak_threshold_fraction;
             assert_eq!(report["threshold"]["weak_fraction"].as_f64(), Some(fraction));
             let grown = &report["threshold"]["grown_points"];

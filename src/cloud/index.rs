@@ -42,9 +42,12 @@ impl Neighbour {
     }
 }
 
+/// kiddo's static tree: f64 coordinates, u32 items, 3 dimensions, buckets of 32.
+type Tree = ImmutableKdTree<f64, u32, 3, 32>;
+
 /// A k-d tree over a fixed set of positions.
 pub struct SpatialIndex {
-    tree: Option<ImmutableKdTree<f64, u32, 3, 32>>,
+    tree: Option<Tree>,
     len: usize,
 }
 
@@ -88,7 +91,7 @@ impl SpatialIndex {
         self.len == 0
     }
 
-    fn tree_for(&self, query: &Point3<f64>) -> Option<&ImmutableKdTree<f64, u32, 3, 32>> {
+    fn tree_for(&self, query: &Point3<f64>) -> Option<&Tree> {
         self.tree.as_ref().filter(|_| query.iter().all(|c| c.is_finite()))
     }
 
@@ -148,28 +151,30 @@ impl SpatialIndex {
 
     /// Every indexed point within `radius_m`, nearest first.
     pub fn within_radius(&self, query: &Point3<f64>, radius_m: f64) -> Vec<Neighbour> {
-        let Some(tree) = self.tree_for(query) else {
-            return Vec::new();
-        };
-        if radius_m.is_nan() || radius_m < 0.0 {
-            return Vec::new();
-        }
-        tree.within::<SquaredEuclidean>(&[query.x, query.y, query.z], radius_m * radius_m)
-            .into_iter()
-            .map(|n| Neighbour { index: n.item as usize, distance_sq_m2: n.distance })
-            .collect()
+        self.within_by(query, radius_m, |tree, at, r2| tree.within::<SquaredEuclidean>(at, r2))
     }
 
     /// The points within `radius_m` of `query`, in no particular order
     /// (cheaper than [`SpatialIndex::within_radius`], which sorts).
     pub fn within_radius_unsorted(&self, query: &Point3<f64>, radius_m: f64) -> Vec<Neighbour> {
+        self.within_by(query, radius_m, |tree, at, r2| tree.within_unsorted::<SquaredEuclidean>(at, r2))
+    }
+
+    /// A radius query by `search` (sorted or not); nothing for a non-finite
+    /// query or a negative or NaN radius.
+    fn within_by(
+        &self,
+        query: &Point3<f64>,
+        radius_m: f64,
+        search: impl Fn(&Tree, &[f64; 3], f64) -> Vec<kiddo::NearestNeighbour<f64, u32>>,
+    ) -> Vec<Neighbour> {
         let Some(tree) = self.tree_for(query) else {
             return Vec::new();
         };
         if radius_m.is_nan() || radius_m < 0.0 {
             return Vec::new();
         }
-        tree.within_unsorted::<SquaredEuclidean>(&[query.x, query.y, query.z], radius_m * radius_m)
+        search(tree, &[query.x, query.y, query.z], radius_m * radius_m)
             .into_iter()
             .map(|n| Neighbour { index: n.item as usize, distance_sq_m2: n.distance })
             .collect()

@@ -196,7 +196,18 @@ fn parse_header<'a>(bytes: &'a [u8], path: &Path) -> Result<Header<'a>, CloudErr
                     .ok_or_else(|| error(number, format!("property `{name}` before any element")))?;
                 element.properties.push(Property { name, kind: Kind::Scalar(ty) });
             }
-            ["comment", "twinspect", "resolution_m", value] => {
+            ["comment", "twinspect", "resolution_m", rest @ ..] => {
+                // A unit or a second number after the value would otherwise
+                // make the line an ordinary comment and drop the resolution.
+                let [value] = rest else {
+                    return Err(error(
+                        number,
+                        format!(
+                            "`comment {RESOLUTION_COMMENT}`: expected one value in metres, found `{}`",
+                            rest.join(" ")
+                        ),
+                    ));
+                };
                 let r: f64 = value
                     .parse()
                     .map_err(|_| error(number, format!("`comment {RESOLUTION_COMMENT}`: `{value}` is not a number")))?;
@@ -628,6 +639,18 @@ mod tests {
             );
             let error = from_bytes(text.as_bytes(), Path::new("bad.ply")).unwrap_err().to_string();
             assert!(error.contains("bad.ply") && error.contains("line 3") && error.contains(value), "{error}");
+        }
+    }
+
+    #[test]
+    fn a_resolution_comment_without_exactly_one_value_is_an_error_not_a_comment() {
+        for (value, shown) in [(" 0.01 m", "`0.01 m`"), ("", "``"), (" 0.01 0.02", "`0.01 0.02`")] {
+            let text = format!(
+                "ply\nformat ascii 1.0\ncomment twinspect resolution_m{value}\nelement vertex 1\n\
+                 property float x\nproperty float y\nproperty float z\nend_header\n1 2 3\n"
+            );
+            let error = from_bytes(text.as_bytes(), Path::new("bad.ply")).unwrap_err().to_string();
+            assert!(error.contains("line 3") && error.contains("one value") && error.contains(shown), "{error}");
         }
     }
 

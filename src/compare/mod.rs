@@ -372,7 +372,7 @@ pub fn compare(
         distance::SecondFit::UnlessClearlyMatched { normal_m: threshold.normal_m, roughness_multiplier: m }
     };
     let cap_m = threshold.search_cap_m;
-    let (ref_d, cur_d) = rayon::join(
+    let (mut ref_d, mut cur_d) = rayon::join(
         || distance::measure_all(ref_pos, &current_side, k, cap_m, second_fit),
         || distance::measure_all(cur_pos, &reference_side, k, cap_m, second_fit),
     );
@@ -381,8 +381,6 @@ pub fn compare(
         d.par_iter().map(|d| (over_threshold(d, &threshold, m, 1.0), deviation_m(d, &threshold))).unzip()
     };
     let ((mut ref_over, mut ref_dev), (mut cur_over, mut cur_dev)) = rayon::join(|| label(&ref_d), || label(&cur_d));
-    let mut ref_d = ref_d;
-    let mut cur_d = cur_d;
     // The density of each cloud, seen from the other cloud's k-NN balls
     // around points on its surface: the sample's centred planes (a first
     // plane's ball is centred on a point of the cloud, and its k-th
