@@ -22,6 +22,7 @@
 //! can hold, whatever its header claims: every count is checked against the
 //! bytes that are actually there before anything is reserved.
 
+pub mod eigen3;
 pub mod filter;
 pub mod grid;
 pub mod index;

@@ -7,7 +7,7 @@
 //! SIGGRAPH 1992). PCA fixes the normal only up to sign, so each one is then
 //! oriented by an explicit [`Orientation`] rule.
 
-use nalgebra::{Matrix3, Point3, SymmetricEigen, Vector3};
+use nalgebra::{Matrix3, Point3, Vector3};
 use rayon::prelude::*;
 
 use super::{CloudError, SpatialIndex};
@@ -106,15 +106,8 @@ pub fn fit_plane<'a>(points: impl Iterator<Item = &'a Point3<f64>> + Clone) -> O
         let d = (p - origin) - mean;
         covariance += d * d.transpose();
     }
-    let eigen = SymmetricEigen::new(covariance);
-    let (smallest, _) = eigen
-        .eigenvalues
-        .iter()
-        .enumerate()
-        .fold((0, f64::INFINITY), |best, (i, &v)| if v < best.1 { (i, v) } else { best });
-    let normal = eigen.eigenvectors.column(smallest).try_normalize(1e-300)?;
-    let mut eigenvalues = [eigen.eigenvalues[0], eigen.eigenvalues[1], eigen.eigenvalues[2]];
-    eigenvalues.sort_by(f64::total_cmp);
+    let eigen = super::eigen3::smallest_eigen(&covariance)?;
+    let (normal, eigenvalues) = (eigen.vector, eigen.eigenvalues);
     Some(PlaneFit { centroid: origin + mean, normal, eigenvalues, count })
 }
 
