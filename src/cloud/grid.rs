@@ -2,10 +2,14 @@
 //! scale of a point's neighbourhood: the fast path in front of the k-d tree
 //! ([`SpatialIndex`]) where a comparison fits thousands of local planes.
 //!
-//! Points are stored cell by cell (cubic cells of side `cell_m`, hashed by
-//! their integer coordinates), positions copied into cell order so that one
-//! query reads a few short contiguous runs. A query scans the 3 × 3 × 3
-//! block of cells around it and keeps the k nearest. Every point outside
+//! Points are stored cell by cell (cubic cells of side `cell_m`), sorted by
+//! their integer coordinates (x, then y, then z) and copied into that
+//! order, so that the three cells z − 1, z, z + 1 of one (x, y) column are
+//! one contiguous run. Columns are hashed by (x, y); a query looks up the
+//! nine columns around it, finds its z-run in each by binary search, and
+//! scans the 3 × 3 × 3 block of cells that the nine runs make, keeping the
+//! k nearest. (One hash lookup per cell, 27 a query, was a third of the
+//! query's time, mostly cache misses.) Every point outside
 //! the block is at least the query's distance to the block's faces away —
 //! at least one cell, since the query lies in the middle cell — so the
 //! result is exact whenever the k-th neighbour found is no farther than
@@ -30,8 +34,12 @@ type Key = [i32; 3];
 pub struct NeighbourGrid {
     cell_m: f64,
     origin: Point3<f64>,
-    /// Cell → range into `points` / `indices`.
-    cells: FxHashMap<Key, (u32, u32)>,
+    /// (x, y) column → its range of cells in `cell_z` / `cell_start`.
+    columns: FxHashMap<[i32; 2], (u32, u32)>,
+    /// Each stored cell's z, column by column, ascending within a column.
+    cell_z: Vec<i32>,
+    /// Where each cell's points start in `points`, and one past the last.
+    cell_start: Vec<u32>,
     /// Positions in cell order.
     points: Vec<Point3<f64>>,
     /// Each stored point's index in the input.
@@ -53,7 +61,9 @@ impl NeighbourGrid {
             return Ok(Self {
                 cell_m,
                 origin: Point3::origin(),
-                cells: FxHashMap::default(),
+                columns: FxHashMap::default(),
+                cell_z: Vec::new(),
+                cell_start: vec![0],
                 points: Vec::new(),
                 indices: Vec::new(),
             });
@@ -68,21 +78,48 @@ impl NeighbourGrid {
                 (hi - lo).max()
             )));
         }
-        let grid = Self { cell_m, origin: lo, cells: FxHashMap::default(), points: Vec::new(), indices: Vec::new() };
+        let mut grid = Self {
+            cell_m,
+            origin: lo,
+            columns: FxHashMap::default(),
+            cell_z: Vec::new(),
+            cell_start: Vec::new(),
+            points: Vec::new(),
+            indices: Vec::new(),
+        };
         let mut keyed: Vec<(Key, u32)> =
             positions.par_iter().enumerate().map(|(i, p)| (grid.key_of(p), i as u32)).collect();
         keyed.par_sort_unstable();
-        let mut cells = FxHashMap::default();
-        let mut start = 0usize;
-        for i in 1..=keyed.len() {
-            if i == keyed.len() || keyed[i].0 != keyed[start].0 {
-                cells.insert(keyed[start].0, (start as u32, i as u32));
-                start = i;
+        for (i, (key, _)) in keyed.iter().enumerate() {
+            if i == 0 || keyed[i - 1].0 != *key {
+                let cell = grid.cell_z.len() as u32;
+                grid.columns.entry([key[0], key[1]]).and_modify(|range| range.1 = cell + 1).or_insert((cell, cell + 1));
+                grid.cell_z.push(key[2]);
+                grid.cell_start.push(i as u32);
             }
         }
-        let points = keyed.par_iter().map(|&(_, i)| positions[i as usize]).collect();
-        let indices = keyed.into_iter().map(|(_, i)| i).collect();
-        Ok(Self { cells, points, indices, ..grid })
+        grid.cell_start.push(keyed.len() as u32);
+        grid.points = keyed.par_iter().map(|&(_, i)| positions[i as usize]).collect();
+        grid.indices = keyed.into_iter().map(|(_, i)| i).collect();
+        Ok(grid)
+    }
+
+    /// The range in `points` of the cells z − 1 ..= z + 1 of column (x, y)
+    /// of `key` offset by (dx, dy): contiguous, as cells are sorted by z
+    /// within a column. Empty when the column has none of them.
+    fn run(&self, key: &Key, dx: i32, dy: i32) -> std::ops::Range<usize> {
+        let column = [key[0].saturating_add(dx), key[1].saturating_add(dy)];
+        let Some(&(first, end)) = self.columns.get(&column) else { return 0..0 };
+        let zs = &self.cell_z[first as usize..end as usize];
+        let (lowest, highest) = (key[2].saturating_sub(1), key[2].saturating_add(1));
+        // The z are distinct and ascending, so z sits at index z − zs[0] or
+        // before: exactly there in a column without gaps below it (the
+        // common case, a surface crossing a column once), and the search
+        // for the first cell at or above `lowest` needs no farther.
+        let guess = (i64::from(lowest) - i64::from(zs[0])).clamp(0, zs.len() as i64 - 1) as usize;
+        let low = if zs[guess] == lowest { guess } else { zs[..=guess].partition_point(|&z| z < lowest) };
+        let high = low + zs[low..].iter().take(3).take_while(|&&z| z <= highest).count();
+        self.cell_start[first as usize + low] as usize..self.cell_start[first as usize + high] as usize
     }
 
     /// Points stored in the 3 × 3 × 3 block of cells around `query`: what
@@ -92,12 +129,7 @@ impl NeighbourGrid {
         let mut total = 0;
         for dx in -1..=1 {
             for dy in -1..=1 {
-                for dz in -1..=1 {
-                    let cell = [key[0].saturating_add(dx), key[1].saturating_add(dy), key[2].saturating_add(dz)];
-                    if let Some(&(start, end)) = self.cells.get(&cell) {
-                        total += (end - start) as usize;
-                    }
-                }
+                total += self.run(&key, dx, dy).len();
             }
         }
         total
@@ -115,18 +147,16 @@ impl NeighbourGrid {
         [c.x.floor() as i32, c.y.floor() as i32, c.z.floor() as i32]
     }
 
-    /// The `k` nearest stored points to `query`, nearest first (ties by
-    /// index), when the 3 × 3 × 3 block around the query proves them the
-    /// nearest of the whole cloud; `None` otherwise (the caller asks the
-    /// k-d tree) and for a non-finite query or `k` = 0.
-    pub fn k_nearest(&self, query: &Point3<f64>, k: usize) -> Option<Vec<Neighbour>> {
-        if k == 0 || !query.iter().all(|c| c.is_finite()) {
+    /// The block around `query`: the squared distance from the query to the
+    /// nearest face of its 3 × 3 × 3 block of cells (every stored point
+    /// outside the block is at least that far) and the block's nine runs;
+    /// `None` for a non-finite query or one outside its own block (its key
+    /// saturated, far outside the cloud).
+    fn block(&self, query: &Point3<f64>) -> Option<(f64, [std::ops::Range<usize>; 9])> {
+        if !query.iter().all(|c| c.is_finite()) {
             return None;
         }
         let key = self.key_of(query);
-        // Distance from the query to the nearest face of its block: points
-        // farther than this are never needed (the answer is `None` when the
-        // k-th nearest is farther), so they are not kept.
         let margin_m = (0..3)
             .map(|a| {
                 let low = self.origin[a] + f64::from(key[a].saturating_sub(1)) * self.cell_m;
@@ -134,27 +164,37 @@ impl NeighbourGrid {
                 (query[a] - low).min(high - query[a])
             })
             .fold(f64::INFINITY, f64::min);
-        // A query whose key saturated lies outside its own block.
         if margin_m < 0.0 {
             return None;
         }
-        let margin_sq = margin_m * margin_m;
-        let mut found: Vec<Neighbour> = Vec::with_capacity(4 * k);
-        for dx in -1..=1 {
-            for dy in -1..=1 {
-                for dz in -1..=1 {
-                    let cell = [key[0].saturating_add(dx), key[1].saturating_add(dy), key[2].saturating_add(dz)];
-                    let Some(&(start, end)) = self.cells.get(&cell) else { continue };
-                    let (start, end) = (start as usize, end as usize);
-                    for (p, &i) in self.points[start..end].iter().zip(&self.indices[start..end]) {
-                        let distance_sq_m2 = (p - query).norm_squared();
-                        if distance_sq_m2 <= margin_sq {
-                            found.push(Neighbour { index: i as usize, distance_sq_m2 });
-                        }
-                    }
-                }
+        Some((margin_m * margin_m, std::array::from_fn(|c| self.run(&key, c as i32 / 3 - 1, c as i32 % 3 - 1))))
+    }
+
+    /// The `k` nearest stored points to `query`, nearest first (ties by
+    /// index), when the 3 × 3 × 3 block around the query proves them the
+    /// nearest of the whole cloud; `None` otherwise (the caller asks the
+    /// k-d tree) and for a non-finite query or `k` = 0.
+    pub fn k_nearest(&self, query: &Point3<f64>, k: usize) -> Option<Vec<Neighbour>> {
+        if k == 0 {
+            return None;
+        }
+        // Points farther than the margin are never needed (the answer is
+        // `None` when the k-th nearest is farther), so they are not kept.
+        let (margin_sq, runs) = self.block(query)?;
+        // Every point of the block is written and only those within the
+        // margin are kept (the count advances by the comparison): about
+        // half the block is within it, so a branch here was mispredicted
+        // every other point.
+        let mut found = vec![Neighbour { index: 0, distance_sq_m2: 0.0 }; runs.iter().map(|r| r.len()).sum()];
+        let mut kept = 0;
+        for run in runs {
+            for (p, &i) in self.points[run.clone()].iter().zip(&self.indices[run]) {
+                let distance_sq_m2 = (p - query).norm_squared();
+                found[kept] = Neighbour { index: i as usize, distance_sq_m2 };
+                kept += usize::from(distance_sq_m2 <= margin_sq);
             }
         }
+        found.truncate(kept);
         if found.len() < k {
             return None;
         }
@@ -196,6 +236,43 @@ mod tests {
         }
         // Cells about as wide as the neighbourhoods: most queries end in the grid.
         assert!(answered > 3_000, "{answered} of 4000 answered");
+    }
+
+    #[test]
+    fn columns_crossed_by_several_surfaces_answer_like_the_tree() {
+        // Horizontal sheets at heights that leave gaps of one and of many
+        // cells in every column, and one column-filling vertical wall: a
+        // query's z-run must start and end at the right cells wherever the
+        // column's cells are sparse below it.
+        let mut rng = crate::rng::SplitMix64::new(8);
+        let mut points: Vec<Point3<f64>> = [0.0, 0.12, 0.18, 0.7, 1.5]
+            .iter()
+            .flat_map(|&z| (0..3_000).map(move |_| z).collect::<Vec<_>>())
+            .map(|z| Point3::new(rng.uniform(), rng.uniform(), z + 0.005 * rng.gaussian()))
+            .collect();
+        points
+            .extend((0..3_000).map(|_| Point3::new(0.5 + 0.002 * rng.gaussian(), rng.uniform(), 1.6 * rng.uniform())));
+        let tree = SpatialIndex::new(&points).unwrap();
+        let grid = NeighbourGrid::new(&points, 0.06).unwrap();
+        let mut answered = 0;
+        for q in points.iter().step_by(7) {
+            if let Some(found) = grid.k_nearest(q, 8) {
+                answered += 1;
+                let expected = tree.k_nearest(q, 8);
+                let distances = |v: &[Neighbour]| v.iter().map(|n| n.distance_sq_m2).collect::<Vec<_>>();
+                assert_eq!(distances(&found), distances(&expected), "at {q:?}");
+            }
+        }
+        assert!(answered > points.len() / 7 / 2, "{answered} answered");
+        // Every block holds exactly the points of its 27 cells.
+        for q in points.iter().step_by(97).chain(&[Point3::new(0.3, 0.3, 0.15), Point3::new(0.3, 0.3, 1.0)]) {
+            let key = grid.key_of(q);
+            let inside = points
+                .iter()
+                .filter(|p| grid.key_of(p).iter().zip(&key).all(|(a, b)| (i64::from(*a) - i64::from(*b)).abs() <= 1))
+                .count();
+            assert_eq!(grid.block_len(q), inside, "at {q:?}");
+        }
     }
 
     #[test]
