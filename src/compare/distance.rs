@@ -53,8 +53,9 @@ pub struct PointDistance {
     /// index; `None` when none is within the search cap.
     pub nearest: Option<(f64, u32)>,
     /// The other cloud's local plane; `None` when no neighbour is within
-    /// the cap (then the plane is not worth fitting) or the neighbours are
-    /// degenerate.
+    /// the cap (then the plane is not worth fitting), when the nearest
+    /// point alone calls the query matched ([`SecondFit::matched_by_nearest`])
+    /// or when the neighbours are degenerate.
     pub plane: Option<LocalPlane>,
 }
 
@@ -125,25 +126,37 @@ pub fn neighbour_grid(positions: &[Point3<f64>], index: &SpatialIndex, k: usize)
     (mean_block <= GRID_MAX_BLOCK_PER_K * k as f64).then_some(grid)
 }
 
-/// Which queries get the second, centred plane fit of [`measure`].
+/// Which queries get the plane fits of [`measure`]: both, one, or none.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum SecondFit {
-    /// Every query: the measurement of the module doc.
+    /// Every query gets both fits: the measurement of the module doc.
     Always,
-    /// Only the queries that the first plane (the k neighbours of the
-    /// nearest point) does not clearly call matched. A query whose nearest
-    /// point is within T_n and whose first-plane distance is at most
-    /// [`CLEARLY_MATCHED`] of its threshold max(T_n, m · r₀) keeps the
-    /// first plane. The first plane sits up to ~1σ toward the query (see
-    /// [`measure`]), so it reads |d_n| low by up to ~1σ; at the default
-    /// T_n = 4σ the margin of 2σ keeps such queries under the threshold
-    /// that the centred plane would give. The nearest-point condition
-    /// catches the other failure: beside a dent's rim the first plane can
-    /// tilt through the query while the nearest point lies well off to
-    /// the side (without it, recall on the 1M lattice anchor fell from
-    /// 0.950 to 0.945). The queries that skip save a k-nearest search and
-    /// an eigen-solve each: the comparison took 36–42 % less time on the
-    /// demo's stereo clouds and 18 % less on the 1M lattice anchor.
+    /// A cascade that fits planes only where they can change a label:
+    ///
+    /// 1. A query whose nearest point is within [`CLEARLY_MATCHED`] of T_n
+    ///    is matched on that distance alone and gets no plane
+    ///    ([`SecondFit::matched_by_nearest`]). The other surface passes
+    ///    through a point of it that close, so |d_n| could reach T_n only
+    ///    where that point is itself displaced by T_n / 2 toward the query
+    ///    and the query sits a full T_n off the surface beside it: noise
+    ///    that the clustering drops. On the 100k and 1M lattice anchors
+    ///    and the Brighton survey every point's label came out the same as
+    ///    with both fits for every point, while 92–99 % of the points
+    ///    stopped here: the comparison took 0.25 → 0.15 s (100k), 2.4 →
+    ///    1.8 s (1M) and 2.4 → 0.8 s (Brighton).
+    /// 2. Otherwise the first plane (the k neighbours of the nearest point)
+    ///    is fitted; a query whose nearest point is within T_n and whose
+    ///    first-plane distance is at most [`CLEARLY_MATCHED`] of its
+    ///    threshold max(T_n, m · r₀) keeps it ([`SecondFit::skips`]). The
+    ///    first plane sits up to ~1σ toward the query (see [`measure`]), so
+    ///    it reads |d_n| low by up to ~1σ; at the default T_n = 4σ the
+    ///    margin of 2σ keeps such queries under the threshold that the
+    ///    centred plane would give. The nearest-point condition catches the
+    ///    other failure: beside a dent's rim the first plane can tilt
+    ///    through the query while the nearest point lies well off to the
+    ///    side (without it, recall on the 1M lattice anchor fell from 0.950
+    ///    to 0.945).
+    /// 3. The rest get the centred plane.
     UnlessClearlyMatched {
         /// T_n, metres.
         normal_m: f64,
@@ -152,11 +165,22 @@ pub enum SecondFit {
     },
 }
 
-/// The fraction of its threshold below which a first-plane distance is
-/// clearly matched (see [`SecondFit::UnlessClearlyMatched`]).
+/// The fraction of its threshold below which a nearest-point or a
+/// first-plane distance is clearly matched (see
+/// [`SecondFit::UnlessClearlyMatched`]).
 pub const CLEARLY_MATCHED: f64 = 0.5;
 
 impl SecondFit {
+    /// True when a query whose nearest point is `nearest_m` away is matched
+    /// on that distance alone and gets no plane (step 1 of
+    /// [`SecondFit::UnlessClearlyMatched`]).
+    pub fn matched_by_nearest(&self, nearest_m: f64) -> bool {
+        match *self {
+            SecondFit::Always => false,
+            SecondFit::UnlessClearlyMatched { normal_m, .. } => nearest_m <= CLEARLY_MATCHED * normal_m,
+        }
+    }
+
     /// True when a query at `nearest_m` from its nearest point keeps its
     /// first plane `first` (and so was measured without the centred plane).
     pub fn skips(&self, nearest_m: f64, first: &LocalPlane) -> bool {
@@ -197,7 +221,12 @@ pub fn measure_all(
         .collect();
 
     // The distinct nearest points, fitted in Morton order of their own.
-    let mut feet: Vec<u32> = nearest.iter().flatten().map(|n| n.index as u32).collect();
+    let mut feet: Vec<u32> = nearest
+        .iter()
+        .flatten()
+        .filter(|n| !second_fit.matched_by_nearest(n.distance_m()))
+        .map(|n| n.index as u32)
+        .collect();
     feet.par_sort_unstable();
     feet.dedup();
     let foot_positions: Vec<Point3<f64>> = feet.iter().map(|&j| other.positions[j as usize]).collect();
@@ -214,7 +243,9 @@ pub fn measure_all(
         .zip(nearest.par_iter())
         .with_min_len(GRAIN)
         .map(|(&i, nearest)| {
-            let first = nearest.and_then(|n| firsts[slot[n.index] as usize]);
+            let first = nearest
+                .filter(|n| !second_fit.matched_by_nearest(n.distance_m()))
+                .and_then(|n| firsts[slot[n.index] as usize]);
             finish(&queries[i as usize], other, k, *nearest, first, second_fit)
         })
         .collect();
@@ -257,7 +288,9 @@ pub fn morton_order(points: &[Point3<f64>]) -> Vec<u32> {
 /// Measures one query (see [`measure_all`]).
 pub fn measure(q: &Point3<f64>, other: &Other, k: usize, cap_m: f64, second_fit: SecondFit) -> PointDistance {
     let nearest = other.index.nearest_within(q, cap_m);
-    let first = nearest.and_then(|n| NeighbourPlane::around(other, n.index, k));
+    let first = nearest
+        .filter(|n| !second_fit.matched_by_nearest(n.distance_m()))
+        .and_then(|n| NeighbourPlane::around(other, n.index, k));
     finish(q, other, k, nearest, first, second_fit)
 }
 

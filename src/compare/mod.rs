@@ -8,10 +8,12 @@
 //!    to the other cloud's local plane with its roughness (M3C2-style).
 //!    The noise is first estimated on an evenly spread sample of each cloud
 //!    (8192 points) measured in full; with the thresholds it gives, the full
-//!    pass fits the second, centred plane only where the first plane does
-//!    not clearly call a point matched ([`distance::SecondFit`]), which
-//!    saves 36–42 % of the time on the demo's stereo clouds (18 % on the 1M
-//!    lattice anchor) and keeps the labels and defects (tested).
+//!    pass fits planes only where they can change a label
+//!    ([`distance::SecondFit`]): none where the nearest point alone is
+//!    within half the normal threshold, the first plane only where it
+//!    clearly calls a point matched, both elsewhere. That keeps the labels
+//!    and defects (tested) and takes most plane fits out of the
+//!    comparison's time.
 //! 2. [`threshold`] — the change threshold from the noise of the bulk
 //!    (median/MAD of the plane residuals on that sample, a multiplier and a
 //!    spacing floor) or given explicitly, reported as a [`Threshold`].
@@ -156,11 +158,12 @@ pub struct CompareParams {
     /// noise does not tell (a reconstruction's is a few pixel footprints,
     /// `reconstruct::footprint`). Ignored when `min_defect_area_m2` is given.
     pub min_defect_side_m: f64,
-    /// Fit the centred plane (the second fit of [`distance::measure`]) for
-    /// every point, not only for the points that the first plane does not
-    /// clearly call matched (default `false`). Labels and defects agree
-    /// either way (tested); the matched points' reported deviations then
-    /// all come from the centred plane, at up to 1.7× the time.
+    /// Fit both planes of [`distance::measure`] for every point, not only
+    /// where they can change a label (default `false`, see
+    /// [`distance::SecondFit`]). Labels and defects agree either way
+    /// (tested); every matched point's reported deviation then comes from
+    /// the centred plane (not from the nearest point's distance or the
+    /// first plane), at several times the time.
     pub exact_planes: bool,
     /// The weak threshold of the hysteresis growth, as a fraction of both
     /// bars (T_nn and max(T_n, m · r)), in (0, 1] (default 0.75: 3σ̂ at the
@@ -255,7 +258,8 @@ pub struct CloudComparison {
     pub distances: Vec<PointDistance>,
     /// The distance that decided the label, metres: d_nn where it exceeds
     /// T_nn (saturated at the search cap), otherwise |d_n| (or d_nn where no
-    /// plane could be fitted).
+    /// plane was fitted: none could be, or the nearest point alone called
+    /// the point matched).
     pub deviation_m: Vec<f64>,
     /// Over threshold (before clustering): over the strong threshold, or
     /// grown into by hysteresis.
@@ -405,6 +409,9 @@ pub fn compare(
                     other: &distance::Other| {
             hysteresis::grow(positions, index, over, eps_m, |i| {
                 let d = match (measured[i].nearest, measured[i].plane) {
+                    (Some((nn, _)), None) if second_fit.matched_by_nearest(nn) => {
+                        distance::measure(&positions[i], other, k, cap_m, always)
+                    }
                     (Some((nn, _)), Some(first)) if second_fit.skips(nn, &first) => {
                         distance::measure(&positions[i], other, k, cap_m, always)
                     }

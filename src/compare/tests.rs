@@ -231,7 +231,7 @@ fn perfect_predictions_score_one_and_missed_regions_lower_recall() {
 }
 
 #[test]
-fn skipping_the_centred_plane_for_clearly_matched_points_keeps_the_labels_and_the_defects() {
+fn fitting_planes_only_where_they_can_change_a_label_keeps_the_labels_and_the_defects() {
     let pair = generate(&SyntheticParams {
         noise_sigma_m: 0.02,
         points_per_cloud: 60_000,
@@ -251,9 +251,12 @@ fn skipping_the_centred_plane_for_clearly_matched_points_keeps_the_labels_and_th
         let changed = b.changed.iter().filter(|&&c| c).count();
         let moved = differ(&a.changed, &b.changed);
         assert!(moved * 100 <= changed, "{side}: {moved} of {changed} changed points differ");
-        // The skip happened: most points kept the first plane's distance.
-        let kept_first = a.deviation_m.iter().zip(&b.deviation_m).filter(|(x, y)| x != y).count();
-        assert!(kept_first * 2 > a.deviation_m.len(), "{side}: only {kept_first} points skipped the second fit");
+        // The cascade cut in: most points kept the nearest point's or the
+        // first plane's distance, and many got no plane at all.
+        let cut = a.deviation_m.iter().zip(&b.deviation_m).filter(|(x, y)| x != y).count();
+        assert!(cut * 2 > a.deviation_m.len(), "{side}: only {cut} points skipped the centred plane");
+        let planeless = a.distances.iter().filter(|d| d.nearest.is_some() && d.plane.is_none()).count();
+        assert!(planeless * 4 > a.distances.len(), "{side}: only {planeless} points were matched by the nearest alone");
     }
     let kinds = |c: &Comparison| c.defects.iter().map(|d| d.kind).collect::<Vec<_>>();
     assert_eq!(kinds(&fast), kinds(&exact), "fast:\n{}\nexact:\n{}", describe(&fast), describe(&exact));
