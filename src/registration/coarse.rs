@@ -24,6 +24,10 @@ use crate::cloud::SpatialIndex;
 
 /// Candidates that get a short ICP after the first scoring.
 const REFINED_CANDIDATES: usize = 6;
+/// Candidates that the screening on a sample keeps for the full scoring.
+const SCREENED_CANDIDATES: usize = 24;
+/// Points of each cloud (voxel centroids) the screening scores on, at most.
+const SCREENING_POINTS: usize = 500;
 /// Iterations of that short ICP.
 const REFINE_ITERATIONS: usize = 15;
 /// Points used for the principal axes, at most.
@@ -213,8 +217,24 @@ pub(crate) fn align_centred(
         current: &current_down,
         cap_m: 2.0 * voxel_size_m,
     };
-    let mut scored: Vec<(f64, usize)> = candidates.iter().enumerate().map(|(i, t)| (scorer.score(t), i)).collect();
-    scored.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+    // Screening first: a tower symmetric about its axis has 289
+    // candidates, and scoring each on every voxel was two thirds of the
+    // coarse alignment (0.27 s of 0.40 on the 1M-point benchmark lattice).
+    // A strided sample of the voxels ranks them well enough to keep the
+    // best few, which are then scored in full.
+    let by_score = |a: &(f64, usize), b: &(f64, usize)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
+    let mut shortlist: Vec<usize> = (0..candidates.len()).collect();
+    if candidates.len() > SCREENED_CANDIDATES {
+        let (reference_sample, current_sample) =
+            (strided(&reference_down, SCREENING_POINTS), strided(&current_down, SCREENING_POINTS));
+        let screen = Scorer { reference: &reference_sample, current: &current_sample, ..scorer };
+        let mut screened: Vec<(f64, usize)> =
+            candidates.iter().enumerate().map(|(i, t)| (screen.score(t), i)).collect();
+        screened.sort_by(by_score);
+        shortlist = screened.iter().take(SCREENED_CANDIDATES).map(|&(_, i)| i).collect();
+    }
+    let mut scored: Vec<(f64, usize)> = shortlist.iter().map(|&i| (scorer.score(&candidates[i]), i)).collect();
+    scored.sort_by(by_score);
 
     let mut best: Option<(f64, Outcome)> = None;
     let mut iterations = 0;
