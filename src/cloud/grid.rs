@@ -89,7 +89,15 @@ impl NeighbourGrid {
         };
         let mut keyed: Vec<(Key, u32)> =
             positions.par_iter().enumerate().map(|(i, p)| (grid.key_of(p), i as u32)).collect();
-        keyed.par_sort_unstable();
+        // By (x, y, z), then index: a stable radix sort of the keys packed
+        // into 63 bits where they fit (every cloud here), else a sort of
+        // the pairs. The stored points' keys are ≥ 0 (the origin is the
+        // cloud's lower corner).
+        if cells_across < f64::from(1u32 << 21) {
+            radsort::sort_by_key(&mut keyed, |&(k, _)| ((k[0] as u64) << 42) | ((k[1] as u64) << 21) | k[2] as u64);
+        } else {
+            keyed.par_sort_unstable();
+        }
         for (i, (key, _)) in keyed.iter().enumerate() {
             if i == 0 || keyed[i - 1].0 != *key {
                 let cell = grid.cell_z.len() as u32;

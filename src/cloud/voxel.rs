@@ -90,9 +90,11 @@ pub fn group(positions: &[Point3<f64>], voxel_size_m: f64) -> Result<VoxelGroups
     }
 }
 
-/// Sorts (voxel key, index) pairs and cuts them into runs of equal keys.
-fn groups_from_keys<K: Ord + Send>(mut keys: Vec<(K, u32)>) -> VoxelGroups {
-    keys.par_sort_unstable();
+/// Sorts (voxel key, index) pairs, given in index order, and cuts them
+/// into runs of equal keys (a stable radix sort: within a voxel the
+/// indices stay ascending).
+fn groups_from_keys<K: radsort::Key + Eq>(mut keys: Vec<(K, u32)>) -> VoxelGroups {
+    radsort::sort_by_key(&mut keys, |&(key, _)| key);
     let mut starts = Vec::with_capacity(keys.len() / 4 + 2);
     for (i, pair) in keys.iter().enumerate() {
         if i == 0 || keys[i - 1].0 != pair.0 {

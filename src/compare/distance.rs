@@ -281,7 +281,8 @@ pub fn morton_order(points: &[Point3<f64>]) -> Vec<u32> {
             (spread(c.x) | (spread(c.y) << 1) | (spread(c.z) << 2), i as u32)
         })
         .collect();
-    keyed.par_sort_unstable();
+    // Stable, so equal keys stay in index order.
+    radsort::sort_by_key(&mut keyed, |&(key, _)| key);
     keyed.into_iter().map(|(_, i)| i).collect()
 }
 
