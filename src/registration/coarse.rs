@@ -179,8 +179,11 @@ pub(crate) fn align_centred(
         if config.estimate_scale { (reference_eigenvalues.sum() / current_eigenvalues.sum()).sqrt() } else { 1.0 };
     let reference_diagonal = crate::cloud::PointCloud::new(reference.to_vec()).bounds().map_or(0.0, |b| b.diagonal_m());
     let voxel_size_m = reference_diagonal / 40.0;
-    let reference_down = downsample(reference, voxel_size_m, "reference")?;
-    let current_down = downsample(current, voxel_size_m / scale, "current")?;
+    let (reference_down, current_down) = rayon::join(
+        || downsample(reference, voxel_size_m, "reference"),
+        || downsample(current, voxel_size_m / scale, "current"),
+    );
+    let (reference_down, current_down) = (reference_down?, current_down?);
     if reference_down.len() < MIN_POINTS || current_down.len() < MIN_POINTS {
         return Err(RegistrationError::Degenerate { which: "current", message: "too few distinct points".into() });
     }

@@ -285,8 +285,12 @@ pub fn register(
     let mut finest = None;
     let mut converged = false;
     for (level, &voxel_size_m) in voxel_sizes_m.iter().enumerate() {
-        let reference_down = downsample(&reference_c, voxel_size_m, "reference")?;
-        let current_down = downsample(&current_c, voxel_size_m / transform.scaling(), "current")?;
+        // Side by side: each grouping's radix sort runs on one core.
+        let (reference_down, current_down) = rayon::join(
+            || downsample(&reference_c, voxel_size_m, "reference"),
+            || downsample(&current_c, voxel_size_m / transform.scaling(), "current"),
+        );
+        let (reference_down, current_down) = (reference_down?, current_down?);
         let index = SpatialIndex::new(&reference_down)
             .map_err(|source| RegistrationError::InvalidCloud { which: "reference", source })?;
         if level == 0 && config.estimate_scale {
