@@ -139,11 +139,12 @@ pub enum SecondFit {
     ///    through a point of it that close, so |d_n| could reach T_n only
     ///    where that point is itself displaced by T_n / 2 toward the query
     ///    and the query sits a full T_n off the surface beside it: noise
-    ///    that the clustering drops. On the 100k and 1M lattice anchors
-    ///    and the Brighton survey every point's label came out the same as
-    ///    with both fits for every point, while 92–99 % of the points
-    ///    stopped here: the comparison took 0.25 → 0.15 s (100k), 2.4 →
-    ///    1.8 s (1M) and 2.4 → 0.8 s (Brighton).
+    ///    that the clustering drops. Measured against the cascade without
+    ///    this step, on the 100k and 1M lattice anchors, the Brighton
+    ///    survey and the demo's three stereo pairs: every point's label and
+    ///    defect came out the same, and at 1M the first plane was fitted
+    ///    around 46k distinct nearest points instead of 585k (the
+    ///    comparison stage went from 2.4 to 1.8 s).
     /// 2. Otherwise the first plane (the k neighbours of the nearest point)
     ///    is fitted; a query whose nearest point is within T_n and whose
     ///    first-plane distance is at most [`CLEARLY_MATCHED`] of its
