@@ -144,7 +144,7 @@ pub enum SecondFit {
     ///    survey and the demo's three stereo pairs: every point's label and
     ///    defect came out the same, and at 1M the first plane was fitted
     ///    around 46k distinct nearest points instead of 585k (the
-    ///    comparison stage went from 2.4 to 1.8 s).
+    ///    comparison stage went from 2.4 to 1.7 s).
     /// 2. Otherwise the first plane (the k neighbours of the nearest point)
     ///    is fitted; a query whose nearest point is within T_n and whose
     ///    first-plane distance is at most [`CLEARLY_MATCHED`] of its
