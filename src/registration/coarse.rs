@@ -27,7 +27,7 @@ const REFINED_CANDIDATES: usize = 6;
 /// Candidates that the screening on a sample keeps for the full scoring.
 const SCREENED_CANDIDATES: usize = 24;
 /// Points of each cloud (voxel centroids) the screening scores on, at most.
-const SCREENING_POINTS: usize = 500;
+const SCREENING_POINTS: usize = 200;
 /// Iterations of that short ICP.
 const REFINE_ITERATIONS: usize = 15;
 /// Points used for the principal axes, at most.
