@@ -479,6 +479,23 @@ mod tests {
     }
 
     #[test]
+    fn a_query_whose_nearest_point_is_within_half_the_normal_threshold_gets_no_plane() {
+        let plane = grid(50, 0.01, 0.0);
+        let index = SpatialIndex::new(&plane).unwrap();
+        let other = tree_only(&plane, None, &index);
+        let cascade = SecondFit::UnlessClearlyMatched { normal_m: 0.04, roughness_multiplier: 4.0 };
+        let close = measure(&Point3::new(0.25, 0.25, 0.019), &other, 12, 0.5, cascade);
+        assert!(close.nearest.is_some() && close.plane.is_none(), "{close:?}");
+        // Just past half the threshold, the plane is fitted (and, this
+        // close to the surface, the first one is kept); with every fit
+        // asked for, the close query gets its plane too.
+        let farther = measure(&Point3::new(0.25, 0.25, 0.021), &other, 12, 0.5, cascade);
+        assert!((farther.plane.unwrap().signed_distance_m.abs() - 0.021).abs() < 1e-9, "{farther:?}");
+        let exact = measure(&Point3::new(0.25, 0.25, 0.019), &other, 12, 0.5, SecondFit::Always);
+        assert!((exact.plane.unwrap().signed_distance_m.abs() - 0.019).abs() < 1e-9, "{exact:?}");
+    }
+
+    #[test]
     fn nothing_within_the_cap_gives_no_neighbour_and_no_plane() {
         let plane = grid(20, 0.01, 0.0);
         let index = SpatialIndex::new(&plane).unwrap();
