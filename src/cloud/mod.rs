@@ -13,7 +13,9 @@
 //!   [`filter::remove_statistical_outliers`], [`filter::crop`], and the
 //!   [`SpatialIndex`] (a static k-d tree with parallel batch queries) and
 //!   the [`grid::NeighbourGrid`] in front of it for neighbourhood-sized
-//!   k-nearest queries; [`stats::median`] for robust typical values.
+//!   k-nearest queries; [`normals::fit_plane`] over [`eigen3`] (the
+//!   closed-form 3 × 3 eigen-decomposition every local plane uses);
+//!   [`stats::median`] for robust typical values.
 //!
 //! Does not own: registration (`registration`), comparison (`compare`) or
 //! colouring for reports (`report`).
