@@ -1,6 +1,6 @@
 //! A uniform hash grid over a cloud for exact k-nearest queries on the
 //! scale of a point's neighbourhood: the fast path in front of the k-d tree
-//! ([`SpatialIndex`]) where a comparison fits thousands of local planes.
+//! ([`SpatialIndex`](super::SpatialIndex)) where a comparison fits thousands of local planes.
 //!
 //! Points are stored cell by cell (cubic cells of side `cell_m`), sorted by
 //! their integer coordinates (x, then y, then z) and copied into that
