@@ -182,6 +182,23 @@ impl SecondFit {
         }
     }
 
+    /// The nearest point whose first plane a query needs: `nearest`, unless
+    /// the query is matched by it alone.
+    fn foot(&self, nearest: Option<Neighbour>) -> Option<Neighbour> {
+        nearest.filter(|n| !self.matched_by_nearest(n.distance_m()))
+    }
+
+    /// True when `measured` (a measurement under this cascade) stopped
+    /// before the centred plane that [`SecondFit::Always`] would fit: no
+    /// plane because the nearest point matched it, or the first plane kept.
+    pub fn cut_short(&self, measured: &PointDistance) -> bool {
+        match (measured.nearest, measured.plane) {
+            (Some((nn, _)), None) => self.matched_by_nearest(nn),
+            (Some((nn, _)), Some(first)) => self.skips(nn, &first),
+            (None, _) => false,
+        }
+    }
+
     /// True when a query at `nearest_m` from its nearest point keeps its
     /// first plane `first` (and so was measured without the centred plane).
     pub fn skips(&self, nearest_m: f64, first: &LocalPlane) -> bool {
@@ -222,12 +239,7 @@ pub fn measure_all(
         .collect();
 
     // The distinct nearest points, fitted in Morton order of their own.
-    let mut feet: Vec<u32> = nearest
-        .iter()
-        .flatten()
-        .filter(|n| !second_fit.matched_by_nearest(n.distance_m()))
-        .map(|n| n.index as u32)
-        .collect();
+    let mut feet: Vec<u32> = nearest.iter().filter_map(|n| second_fit.foot(*n)).map(|n| n.index as u32).collect();
     feet.par_sort_unstable();
     feet.dedup();
     let foot_positions: Vec<Point3<f64>> = feet.iter().map(|&j| other.positions[j as usize]).collect();
@@ -244,9 +256,7 @@ pub fn measure_all(
         .zip(nearest.par_iter())
         .with_min_len(GRAIN)
         .map(|(&i, nearest)| {
-            let first = nearest
-                .filter(|n| !second_fit.matched_by_nearest(n.distance_m()))
-                .and_then(|n| firsts[slot[n.index] as usize]);
+            let first = second_fit.foot(*nearest).and_then(|n| firsts[slot[n.index] as usize]);
             finish(&queries[i as usize], other, k, *nearest, first, second_fit)
         })
         .collect();
@@ -290,9 +300,7 @@ pub fn morton_order(points: &[Point3<f64>]) -> Vec<u32> {
 /// Measures one query (see [`measure_all`]).
 pub fn measure(q: &Point3<f64>, other: &Other, k: usize, cap_m: f64, second_fit: SecondFit) -> PointDistance {
     let nearest = other.index.nearest_within(q, cap_m);
-    let first = nearest
-        .filter(|n| !second_fit.matched_by_nearest(n.distance_m()))
-        .and_then(|n| NeighbourPlane::around(other, n.index, k));
+    let first = second_fit.foot(nearest).and_then(|n| NeighbourPlane::around(other, n.index, k));
     finish(q, other, k, nearest, first, second_fit)
 }
 

@@ -397,9 +397,10 @@ pub fn compare(
     let eps_m = params.cluster_eps_m.unwrap_or(params.cluster_eps_spacings * spacing_m);
     let eps_m = if eps_m > 0.0 { eps_m } else { threshold.gap_m };
 
-    // Hysteresis: a candidate that kept its first plane (which reads low by
-    // up to ~1σ where it clearly said matched) is measured again with the
-    // centred plane, and joins when it passes the weak bars.
+    // Hysteresis: a candidate whose measurement stopped short of the
+    // centred plane (matched by its nearest point, or keeping a first plane
+    // that reads low by up to ~1σ) is measured again in full, and joins
+    // when it passes the weak bars.
     let weak = params.weak_threshold_fraction;
     let (ref_grown, cur_grown) = if weak < 1.0 {
         let grow = |positions: &[Point3<f64>],
@@ -408,14 +409,10 @@ pub fn compare(
                     measured: &[PointDistance],
                     other: &distance::Other| {
             hysteresis::grow(positions, index, over, eps_m, |i| {
-                let d = match (measured[i].nearest, measured[i].plane) {
-                    (Some((nn, _)), None) if second_fit.matched_by_nearest(nn) => {
-                        distance::measure(&positions[i], other, k, cap_m, always)
-                    }
-                    (Some((nn, _)), Some(first)) if second_fit.skips(nn, &first) => {
-                        distance::measure(&positions[i], other, k, cap_m, always)
-                    }
-                    _ => measured[i],
+                let d = if second_fit.cut_short(&measured[i]) {
+                    distance::measure(&positions[i], other, k, cap_m, always)
+                } else {
+                    measured[i]
                 };
                 over_threshold(&d, &threshold, m, weak).then_some(d)
             })
