@@ -2,8 +2,8 @@
 //! one 3D point (union–find over `(frame, keypoint)`), and their first
 //! position, triangulated from the prior poses by linear least squares.
 //!
-//! A track that holds two keypoints of the same frame is inconsistent (a
-//! wrong match somewhere along its chain) and is dropped whole.
+//! A track may hold one keypoint per frame: a match that would give it a
+//! second (a wrong match somewhere along its chain) is left out.
 
 use std::collections::HashMap;
 
@@ -34,27 +34,30 @@ pub struct Track {
 
 /// Joins matches into tracks. `matches` holds, per verified pair `(i, j)`,
 /// the keypoint index pairs; `keypoint(frame, index)` gives an
-/// observation's coordinates. Tracks seen in fewer than two frames or twice
-/// in one frame are left out.
+/// observation's coordinates. Tracks seen in fewer than two frames are
+/// left out.
+///
+/// A match that would join two tracks seen in a common frame is skipped
+/// (the two keypoints of that frame cannot both be the point), and pairs
+/// with more matches are joined first, so the link left out is the one
+/// the weaker pair made. Dropping such a track whole instead loses more
+/// the more pairs are matched: one wrong link anywhere along a long chain
+/// costs every observation of it.
 pub fn build(
     matches: &[PairMatches],
     keypoint: impl Fn(usize, usize) -> (Point2<f64>, Point2<f64>),
 ) -> Vec<Vec<Observation>> {
     let mut id_of: HashMap<(usize, usize), usize> = HashMap::new();
     let mut parent: Vec<usize> = Vec::new();
-    let mut node = |key: (usize, usize), parent: &mut Vec<usize>| {
+    // Per root, its (frame, keypoint) members.
+    let mut members: Vec<Vec<(usize, usize)>> = Vec::new();
+    let mut node = |key: (usize, usize), parent: &mut Vec<usize>, members: &mut Vec<Vec<(usize, usize)>>| {
         *id_of.entry(key).or_insert_with(|| {
             parent.push(parent.len());
+            members.push(vec![key]);
             parent.len() - 1
         })
     };
-    let mut edges = Vec::new();
-    for ((i, j), pairs) in matches {
-        for &(ki, kj) in pairs {
-            let (a, b) = (node((*i, ki), &mut parent), node((*j, kj), &mut parent));
-            edges.push((a, b));
-        }
-    }
     fn root(parent: &mut [usize], mut x: usize) -> usize {
         while parent[x] != x {
             parent[x] = parent[parent[x]];
@@ -62,29 +65,31 @@ pub fn build(
         }
         x
     }
-    for (a, b) in edges {
-        let (ra, rb) = (root(&mut parent, a), root(&mut parent, b));
-        if ra != rb {
-            parent[ra.max(rb)] = ra.min(rb);
+    let mut order: Vec<&PairMatches> = matches.iter().collect();
+    order.sort_by_key(|(pair, m)| (std::cmp::Reverse(m.len()), *pair));
+    for ((i, j), pairs) in order {
+        for &(ki, kj) in pairs {
+            let a = node((*i, ki), &mut parent, &mut members);
+            let b = node((*j, kj), &mut parent, &mut members);
+            let (ra, rb) = (root(&mut parent, a), root(&mut parent, b));
+            if ra == rb || members[ra].iter().any(|m| members[rb].iter().any(|n| n.0 == m.0)) {
+                continue;
+            }
+            let (kept, joined) = (ra.min(rb), ra.max(rb));
+            parent[joined] = kept;
+            let moved = std::mem::take(&mut members[joined]);
+            members[kept].extend(moved);
         }
     }
-    let mut groups: HashMap<usize, Vec<(usize, usize)>> = HashMap::new();
-    let mut keys: Vec<((usize, usize), usize)> = id_of.into_iter().collect();
-    keys.sort_unstable();
-    for (key, id) in keys {
-        groups.entry(root(&mut parent, id)).or_default().push(key);
+    let mut groups: Vec<Vec<(usize, usize)>> = members.into_iter().filter(|m| m.len() >= 2).collect();
+    for group in &mut groups {
+        group.sort_unstable();
     }
-    let mut groups: Vec<Vec<(usize, usize)>> = groups.into_values().collect();
     groups.sort_unstable();
     groups
         .into_iter()
-        .filter(|members| {
-            let mut frames: Vec<usize> = members.iter().map(|m| m.0).collect();
-            frames.dedup();
-            members.len() >= 2 && frames.len() == members.len()
-        })
-        .map(|members| {
-            members
+        .map(|group| {
+            group
                 .into_iter()
                 .map(|(frame, index)| {
                     let (ray, pixel) = keypoint(frame, index);
@@ -136,18 +141,30 @@ mod tests {
     use nalgebra::{Translation3, UnitQuaternion};
 
     #[test]
-    fn chained_matches_become_one_track_and_a_track_seen_twice_in_a_frame_is_dropped() {
-        let matches = vec![
-            ((0, 1), vec![(5, 7), (6, 8)]),
-            ((1, 2), vec![(7, 9), (8, 10)]),
-            // Closes 6–8–10 back onto frame 0's keypoint 11: two keypoints of frame 0.
-            ((0, 2), vec![(11, 10)]),
-        ];
+    fn chained_matches_become_one_track() {
+        let matches = vec![((0, 1), vec![(5, 7), (6, 8)]), ((1, 2), vec![(7, 9), (8, 10)])];
         let tracks = build(&matches, |f, k| (Point2::new(f as f64, k as f64), Point2::origin()));
-        assert_eq!(tracks.len(), 1);
+        assert_eq!(tracks.len(), 2);
         let frames: Vec<usize> = tracks[0].iter().map(|o| o.frame).collect();
         assert_eq!(frames, vec![0, 1, 2]);
         assert_eq!(tracks[0][2].ray, Point2::new(2.0, 9.0));
+        assert_eq!(tracks[1][2].ray, Point2::new(2.0, 10.0));
+    }
+
+    #[test]
+    fn a_weak_match_that_would_put_two_keypoints_of_a_frame_in_one_track_is_left_out_and_the_track_kept() {
+        let matches = vec![
+            // Closes 6–8–10 back onto frame 0's keypoint 11: two keypoints
+            // of frame 0. The pair with one match is the weaker, and its
+            // link goes.
+            ((0, 2), vec![(11, 10)]),
+            ((0, 1), vec![(5, 7), (6, 8)]),
+            ((1, 2), vec![(7, 9), (8, 10)]),
+        ];
+        let tracks = build(&matches, |f, k| (Point2::new(f as f64, k as f64), Point2::origin()));
+        let keypoints: Vec<Vec<(usize, f64)>> =
+            tracks.iter().map(|t| t.iter().map(|o| (o.frame, o.ray.y)).collect()).collect();
+        assert_eq!(keypoints, vec![vec![(0, 5.0), (1, 7.0), (2, 9.0)], vec![(0, 6.0), (1, 8.0), (2, 10.0)]]);
     }
 
     #[test]
