@@ -7,18 +7,21 @@
 //! images can determine), and with `--fscore` the `mvs` reconstruction's
 //! F-score at 1 % of the diagonal with exact, telemetry and refined poses
 //! (the latter two after that same similarity, so the shared bias, which
-//! no image shows, does not decide the score).
+//! no image shows, does not decide the score). Each scene is refined once
+//! per `--start` (default both: from the images and from the priors), on
+//! the same capture, side by side.
 //!
 //! `cargo bench --bench refine [-- --views N --width W --height H --scenes tower,dog,chair
-//! --noise-m M --bias-m M --noise-deg D --keypoints N --neighbours N --fscore]`
+//! --noise-m M --bias-m M --noise-deg D --keypoints N --neighbours N --start images,priors --fscore --worst N]`
 
 use std::error::Error;
 use std::path::Path;
 
+use clap::ValueEnum;
 use nalgebra::{Isometry3, Similarity3, Vector3};
 use twinspect::cloud::Aabb;
 use twinspect::reconstruct::{self, BoundsSource, Preset, ReconstructOptions, evaluate};
-use twinspect::refine::{self, RefineOptions, bundle::PriorSigma, evaluate::compare_poses};
+use twinspect::refine::{self, RefineOptions, StartFrom, bundle::PriorSigma, evaluate::compare_poses};
 use twinspect_sim::world::synthetic::{self, NavigationError};
 use twinspect_sim::world::{CameraIntrinsics, Scene, Variant};
 
@@ -48,6 +51,37 @@ fn f_score(
     Ok(evaluate::score(&moved, truth, 0.01 * (max - min).norm())?.f_score)
 }
 
+/// The `n` frames farthest from the truth after `truth_from_estimate`
+/// (attitude first), with what the adjustment had of them.
+fn print_worst(
+    refinement: &refine::Refinement,
+    truth: &[Isometry3<f64>],
+    truth_from_estimate: &Similarity3<f64>,
+    n: usize,
+) {
+    let mut rows: Vec<(f64, f64, &refine::FrameResult)> = refinement
+        .frames
+        .iter()
+        .filter_map(|f| {
+            let world_from_camera = f.refined?.inverse();
+            let t = truth[f.frame_index].inverse();
+            let centre_m = (truth_from_estimate * nalgebra::Point3::from(world_from_camera.translation.vector)
+                - nalgebra::Point3::from(t.translation.vector))
+            .norm();
+            let attitude_deg =
+                (truth_from_estimate.isometry.rotation * world_from_camera.rotation).angle_to(&t.rotation).to_degrees();
+            Some((attitude_deg, centre_m, f))
+        })
+        .collect();
+    rows.sort_by(|a, b| b.0.total_cmp(&a.0));
+    for (attitude_deg, centre_m, f) in rows.iter().take(n) {
+        println!(
+            "    frame {:3}: {attitude_deg:.3}° {centre_m:.3} m; {} observations, reprojection median {:.2} px",
+            f.frame_index, f.observations, f.after.median_px
+        );
+    }
+}
+
 fn main() -> Result<(), Box<dyn Error>> {
     let views: usize = argument("--views").map_or(Ok(100), |v| v.parse())?;
     let width: u32 = argument("--width").map_or(Ok(640), |v| v.parse())?;
@@ -64,6 +98,11 @@ fn main() -> Result<(), Box<dyn Error>> {
         },
         ..RefineOptions::default()
     };
+    let starts = argument("--start")
+        .unwrap_or_else(|| "images,priors".into())
+        .split(',')
+        .map(|s| StartFrom::from_str(s, true))
+        .collect::<Result<Vec<_>, _>>()?;
     if let Some(n) = argument("--keypoints") {
         options.features.max_keypoints = n.parse()?;
     }
@@ -75,10 +114,10 @@ fn main() -> Result<(), Box<dyn Error>> {
         rayon::current_num_threads()
     );
     println!(
-        "| scene | frames kept | keypoints/frame | pairs | points | observations/frame | reproj. median px before → after | centre p95 m (abs / aligned) before → after | attitude p95 ° (abs / aligned) before → after | refine s |{}",
+        "| scene | start | frames kept | keypoints/frame | pairs | points | observations/frame | reproj. median px before → after | centre p95 m (abs / aligned) before → after | attitude p95 ° (abs / aligned) before → after | refine s |{}",
         if flag("--fscore") { " F@1% exact / telemetry / refined (aligned) |" } else { "" }
     );
-    println!("|---|---|---|---|---|---|---|---|---|---|{}", if flag("--fscore") { "---|" } else { "" });
+    println!("|---|---|---|---|---|---|---|---|---|---|---|{}", if flag("--fscore") { "---|" } else { "" });
     for name in scenes.split(',') {
         let scene = Scene::builtin(name, Variant::Reference)?;
         let intrinsics = CameraIntrinsics::sim_at(width, height);
@@ -93,51 +132,59 @@ fn main() -> Result<(), Box<dyn Error>> {
         let dir = tempfile::tempdir()?;
         synthetic::write_capture_reported(&scene, &intrinsics, &world_from_camera, &reported, dir.path())?;
         let truth_poses: Vec<Isometry3<f64>> = world_from_camera.iter().map(Isometry3::inverse).collect();
-        let started = std::time::Instant::now();
-        let refinement = refine::refine(dir.path(), &options, &reconstruct::Silent)?;
-        let refine_s = started.elapsed().as_secs_f64();
-        let kept: Vec<(Isometry3<f64>, Isometry3<f64>, Isometry3<f64>)> = refinement
-            .frames
-            .iter()
-            .filter_map(|f| f.refined.map(|r| (f.prior, r, truth_poses[f.frame_index])))
-            .collect();
-        let priors: Vec<_> = kept.iter().map(|k| k.0).collect();
-        let refined: Vec<_> = kept.iter().map(|k| k.1).collect();
-        let truth: Vec<_> = kept.iter().map(|k| k.2).collect();
-        let (before, after) = (
-            compare_poses(&priors, &truth).ok_or("too few frames")?,
-            compare_poses(&refined, &truth).ok_or("too few frames")?,
-        );
-        let mut row = format!(
-            "| {name} | {}/{} | {:.0} | {} | {} | {:.0} | {:.2} → {:.2} | {:.3} / {:.3} → {:.3} / {:.3} | {:.2} / {:.2} → {:.3} / {:.3} | {refine_s:.1} |",
-            kept.len(),
-            refinement.frames.len(),
-            refinement.frames.iter().map(|f| f.keypoints as f64).sum::<f64>() / refinement.frames.len() as f64,
-            refinement.pairs.len(),
-            refinement.points.len(),
-            refinement.after.count as f64 / kept.len() as f64,
-            refinement.before.median_px,
-            refinement.after.median_px,
-            before.absolute.centre_p95_m,
-            before.aligned.centre_p95_m,
-            after.absolute.centre_p95_m,
-            after.aligned.centre_p95_m,
-            before.absolute.attitude_p95_deg,
-            before.aligned.attitude_p95_deg,
-            after.absolute.attitude_p95_deg,
-            after.aligned.attitude_p95_deg,
-        );
-        if flag("--fscore") {
-            let samples = synthetic::visible_surface_samples(&scene, &intrinsics, &world_from_camera, 400_000, 2, 7);
-            let telemetry = f_score(dir.path(), &scene, &samples, &before.truth_from_estimate)?;
-            refine::output::write(&refinement, None)?;
-            let refined_f = f_score(dir.path(), &scene, &samples, &after.truth_from_estimate)?;
-            let exact = tempfile::tempdir()?;
-            synthetic::write_capture(&scene, &intrinsics, &world_from_camera, exact.path())?;
-            let exact_f = f_score(exact.path(), &scene, &samples, &Similarity3::identity())?;
-            row.push_str(&format!(" {exact_f:.3} / {telemetry:.3} / {refined_f:.3} |"));
+        for &start in &starts {
+            let options = RefineOptions { start, ..options };
+            let started = std::time::Instant::now();
+            let refinement = refine::refine(dir.path(), &options, &reconstruct::Silent)?;
+            let refine_s = started.elapsed().as_secs_f64();
+            let kept: Vec<(Isometry3<f64>, Isometry3<f64>, Isometry3<f64>)> = refinement
+                .frames
+                .iter()
+                .filter_map(|f| f.refined.map(|r| (f.prior, r, truth_poses[f.frame_index])))
+                .collect();
+            let priors: Vec<_> = kept.iter().map(|k| k.0).collect();
+            let refined: Vec<_> = kept.iter().map(|k| k.1).collect();
+            let truth: Vec<_> = kept.iter().map(|k| k.2).collect();
+            let (before, after) = (
+                compare_poses(&priors, &truth).ok_or("too few frames")?,
+                compare_poses(&refined, &truth).ok_or("too few frames")?,
+            );
+            let mut row = format!(
+                "| {name} | {} | {}/{} | {:.0} | {} | {} | {:.0} | {:.2} → {:.2} | {:.3} / {:.3} → {:.3} / {:.3} | {:.2} / {:.2} → {:.3} / {:.3} | {refine_s:.1} |",
+                start.to_possible_value().map_or_else(String::new, |v| v.get_name().to_owned()),
+                kept.len(),
+                refinement.frames.len(),
+                refinement.frames.iter().map(|f| f.keypoints as f64).sum::<f64>() / refinement.frames.len() as f64,
+                refinement.pairs.len(),
+                refinement.points.len(),
+                refinement.after.count as f64 / kept.len() as f64,
+                refinement.before.median_px,
+                refinement.after.median_px,
+                before.absolute.centre_p95_m,
+                before.aligned.centre_p95_m,
+                after.absolute.centre_p95_m,
+                after.aligned.centre_p95_m,
+                before.absolute.attitude_p95_deg,
+                before.aligned.attitude_p95_deg,
+                after.absolute.attitude_p95_deg,
+                after.aligned.attitude_p95_deg,
+            );
+            if flag("--fscore") {
+                let samples =
+                    synthetic::visible_surface_samples(&scene, &intrinsics, &world_from_camera, 400_000, 2, 7);
+                let telemetry = f_score(dir.path(), &scene, &samples, &before.truth_from_estimate)?;
+                refine::output::write(&refinement, None)?;
+                let refined_f = f_score(dir.path(), &scene, &samples, &after.truth_from_estimate)?;
+                let exact = tempfile::tempdir()?;
+                synthetic::write_capture(&scene, &intrinsics, &world_from_camera, exact.path())?;
+                let exact_f = f_score(exact.path(), &scene, &samples, &Similarity3::identity())?;
+                row.push_str(&format!(" {exact_f:.3} / {telemetry:.3} / {refined_f:.3} |"));
+            }
+            println!("{row}");
+            if let Some(n) = argument("--worst") {
+                print_worst(&refinement, &truth_poses, &after.truth_from_estimate, n.parse()?);
+            }
         }
-        println!("{row}");
     }
     Ok(())
 }

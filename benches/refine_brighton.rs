@@ -10,17 +10,18 @@
 //! triangulation lands anywhere.
 //!
 //! `cargo bench --bench refine_brighton [-- --max-side PX --prior-horizontal-m M
-//! --prior-vertical-m M --prior-attitude-deg D]`
+//! --prior-vertical-m M --prior-attitude-deg D --start images|priors]`
 
 use std::error::Error;
 use std::path::PathBuf;
 use std::time::Instant;
 
+use clap::ValueEnum;
 use nalgebra::Point3;
 use twinspect::capture::photos;
 use twinspect::cloud::{PointCloud, SpatialIndex};
 use twinspect::geo::{LocalFrame, utm_from_geodetic};
-use twinspect::refine::{self, RefineOptions, bundle::PriorSigma, intrinsics::IntrinsicsMode, output};
+use twinspect::refine::{self, RefineOptions, StartFrom, bundle::PriorSigma, intrinsics::IntrinsicsMode, output};
 use twinspect::registration::{InitialGuess, RegistrationConfig, register};
 
 /// UTM zone of the OpenDroneMap model (its GeoTIFF keys: EPSG 32615).
@@ -47,11 +48,15 @@ fn main() -> Result<(), Box<dyn Error>> {
         vertical_m: argument("--prior-vertical-m").map_or(Ok(5.0), |v| v.parse())?,
         attitude_deg: argument("--prior-attitude-deg").map_or(Ok(3.0), |v| v.parse())?,
     };
+    let start = match argument("--start") {
+        Some(s) => StartFrom::from_str(&s, true)?,
+        None => RefineOptions::default().start,
+    };
     let (prior_sigma_m, prior_sigma_deg) = (prior.horizontal_m.max(prior.vertical_m), prior.attitude_deg);
     let model = twinspect::cloud::read(&data.join("model.laz"))?;
     let model_index = SpatialIndex::new(&model.positions)?;
     println!(
-        "OpenDroneMap model: {} points; priors {} m horizontal, {} m vertical, {}°; frames at most {max_side_px} px",
+        "OpenDroneMap model: {} points; priors {} m horizontal, {} m vertical, {}°; frames at most {max_side_px} px; start {start:?}",
         model.positions.len(),
         prior.horizontal_m,
         prior.vertical_m,
@@ -66,7 +71,7 @@ fn main() -> Result<(), Box<dyn Error>> {
         let dir = tempfile::tempdir()?;
         let capture = dir.path().join("capture");
         let imported = photos::import(&data.join("images"), &capture, None)?;
-        let options = RefineOptions { prior, intrinsics: mode, max_side_px, ..RefineOptions::default() };
+        let options = RefineOptions { prior, intrinsics: mode, max_side_px, start, ..RefineOptions::default() };
         let started = Instant::now();
         let refinement = refine::refine(&capture, &options, &twinspect::reconstruct::Silent)?;
         let refine_s = started.elapsed().as_secs_f64();

@@ -1,12 +1,12 @@
 //! `twinspect refine CAPTURE_DIR [--out DIR] [--prior-horizontal-m M
 //! --prior-vertical-m M --prior-attitude-deg D] [--intrinsics
-//! fixed|focal|full] [--max-keypoints N] [--neighbours N]`: bundle
+//! fixed|focal|full] [--start images|priors] [--max-keypoints N] [--neighbours N]`: bundle
 //! adjustment of the capture's poses with the telemetry as priors.
 
 use std::path::{Path, PathBuf};
 
 use super::reconstruct::Bar;
-use crate::refine::{self, RefineOptions, bundle::PriorSigma, intrinsics::IntrinsicsMode, output};
+use crate::refine::{self, RefineOptions, StartFrom, bundle::PriorSigma, intrinsics::IntrinsicsMode, output};
 
 /// The adjustment's settings as `refine`, `reconstruct --refine` and `fly
 /// --refine` take them: the telemetry's uncertainty (one σ) and which
@@ -27,6 +27,11 @@ pub struct AdjustmentArgs {
     /// into transforms.json.
     #[arg(long, value_enum, default_value_t = IntrinsicsMode::Fixed)]
     intrinsics: IntrinsicsMode,
+    /// Where the adjustment starts: `images` from the poses the matched pairs' own motions imply,
+    /// tied to the telemetry (attitude priors the images contradict are left out, and
+    /// refine.json says which), `priors` from the telemetry as it is.
+    #[arg(long, value_enum, default_value_t = StartFrom::Images)]
+    start: StartFrom,
 }
 
 impl AdjustmentArgs {
@@ -39,6 +44,7 @@ impl AdjustmentArgs {
                 attitude_deg: self.prior_attitude_deg,
             },
             intrinsics: self.intrinsics,
+            start: self.start,
             ..RefineOptions::default()
         }
     }

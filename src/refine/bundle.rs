@@ -98,8 +98,9 @@ pub struct Problem<'a> {
     pub poses: &'a mut [Pose],
     /// Telemetry priors, one per pose.
     pub priors: &'a [Pose],
-    /// Prior uncertainty.
-    pub sigma: PriorSigma,
+    /// Prior uncertainty, one per pose (an infinite σ leaves that part of
+    /// the pose's prior out).
+    pub sigma: &'a [PriorSigma],
     /// Focal lengths (fx, fy) per camera, pixels: residuals are in pixels.
     pub focal_px: &'a [(f64, f64)],
     /// Points (adjusted).
@@ -160,8 +161,12 @@ fn cost(problem: &Problem, poses: &[Pose], points: &[Point3<f64>], intrinsics: &
             }
         })
         .sum();
-    let prior: f64 =
-        poses.iter().zip(problem.priors).map(|(p, q)| 0.5 * prior_residual(p, q, &problem.sigma).norm_squared()).sum();
+    let prior: f64 = poses
+        .iter()
+        .zip(problem.priors)
+        .zip(problem.sigma)
+        .map(|((p, q), s)| 0.5 * prior_residual(p, q, s).norm_squared())
+        .sum();
     let intrinsics_prior: f64 = intrinsics.prior_residuals(problem.mode.unknowns()).map(|r| 0.5 * r * r).sum();
     reprojection + prior + intrinsics_prior
 }
@@ -246,18 +251,18 @@ pub fn adjust(problem: &mut Problem, params: &BundleParams) -> BundleSummary {
             u_k[(k, k)] += information * information;
             g_k[k] += information * r;
         }
-        let sigma = problem.sigma;
-        let s_rot = sigma.attitude_deg.to_radians();
-        let prior_information = Vector6::new(
-            1.0 / s_rot,
-            1.0 / s_rot,
-            1.0 / s_rot,
-            1.0 / sigma.horizontal_m,
-            1.0 / sigma.horizontal_m,
-            1.0 / sigma.vertical_m,
-        );
         for i in 0..n_cameras {
-            let r = prior_residual(&problem.poses[i], &problem.priors[i], &sigma);
+            let sigma = &problem.sigma[i];
+            let s_rot = sigma.attitude_deg.to_radians();
+            let prior_information = Vector6::new(
+                1.0 / s_rot,
+                1.0 / s_rot,
+                1.0 / s_rot,
+                1.0 / sigma.horizontal_m,
+                1.0 / sigma.horizontal_m,
+                1.0 / sigma.vertical_m,
+            );
+            let r = prior_residual(&problem.poses[i], &problem.priors[i], sigma);
             for k in 0..6 {
                 u[i][(k, k)] += prior_information[k] * prior_information[k];
                 g_camera[i][k] += prior_information[k] * r[k];
@@ -486,7 +491,7 @@ mod tests {
         let problem = Problem {
             poses: &mut poses,
             priors: &[pose],
-            sigma: PriorSigma { horizontal_m: 1.0, vertical_m: 1.0, attitude_deg: 1.0 },
+            sigma: &[PriorSigma { horizontal_m: 1.0, vertical_m: 1.0, attitude_deg: 1.0 }],
             focal_px: &focal,
             points: &mut points,
             observations: &observations,
@@ -545,7 +550,7 @@ mod tests {
         let mut problem = Problem {
             poses: &mut poses,
             priors: &priors,
-            sigma,
+            sigma: &vec![sigma; priors.len()],
             focal_px: &focal,
             points: &mut points,
             observations: &observations,
@@ -600,7 +605,7 @@ mod tests {
             let mut problem = Problem {
                 poses: &mut poses,
                 priors: &priors,
-                sigma,
+                sigma: &vec![sigma; priors.len()],
                 focal_px: &focal,
                 points: &mut points,
                 observations: &observations,

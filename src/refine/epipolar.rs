@@ -3,9 +3,10 @@
 //! algorithm (Hartley) and judged by the Sampson distance in pixels.
 //!
 //! Rays are in each camera's normalised coordinates (K⁻¹ applied), so the
-//! fitted matrix is the essential matrix up to its singular values; only
-//! the inlier set is used, never the matrix, because the prior poses and
-//! the bundle adjustment decide the geometry.
+//! fitted matrix is the essential matrix up to its singular values: good
+//! enough to tell inliers, not to read the motion from (its singular
+//! values are unequal, and forcing them equal moves the fit by pixels);
+//! [`super::motion`] fits the motion on the inliers on its own.
 
 use nalgebra::{DMatrix, Matrix3, SMatrix, Vector2, Vector3};
 
@@ -80,17 +81,23 @@ fn inliers_of(e: &Matrix3<f64>, a: &[Vector2<f64>], b: &[Vector2<f64>], threshol
 /// The Sampson distance of a match under `e` (x_bᵀ E x_a = 0), in the
 /// points' units.
 pub fn sampson(e: &Matrix3<f64>, a: &Vector2<f64>, b: &Vector2<f64>) -> f64 {
+    sampson_signed(e, a, b).abs()
+}
+
+/// The Sampson distance with the sign of `x_bᵀ E x_a` (a residual that
+/// changes smoothly with E); infinite where E maps the match to nothing.
+pub fn sampson_signed(e: &Matrix3<f64>, a: &Vector2<f64>, b: &Vector2<f64>) -> f64 {
     let (xa, xb) = (Vector3::new(a.x, a.y, 1.0), Vector3::new(b.x, b.y, 1.0));
     let ea = e * xa;
     let etb = e.transpose() * xb;
     let residual = xb.dot(&ea);
     let denominator = ea.x * ea.x + ea.y * ea.y + etb.x * etb.x + etb.y * etb.y;
-    if denominator <= 0.0 { f64::INFINITY } else { residual.abs() / denominator.sqrt() }
+    if denominator <= 0.0 { f64::INFINITY } else { residual / denominator.sqrt() }
 }
 
 /// The rank-2 matrix E with x_bᵀ E x_a = 0 for the given matches (least
 /// squares over all of them, after Hartley's normalisation).
-fn eight_point(matches: impl Iterator<Item = (Vector2<f64>, Vector2<f64>)>) -> Option<Matrix3<f64>> {
+pub(super) fn eight_point(matches: impl Iterator<Item = (Vector2<f64>, Vector2<f64>)>) -> Option<Matrix3<f64>> {
     let matches: Vec<(Vector2<f64>, Vector2<f64>)> = matches.collect();
     let (ta, tb) = (normaliser(matches.iter().map(|m| m.0)), normaliser(matches.iter().map(|m| m.1)));
     let mut normal = SMatrix::<f64, 9, 9>::zeros();

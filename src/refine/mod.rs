@@ -15,7 +15,9 @@ pub mod evaluate;
 pub mod features;
 pub mod intrinsics;
 pub mod matching;
+pub mod motion;
 pub mod output;
+pub mod start;
 pub mod tracks;
 
 use std::path::{Path, PathBuf};
@@ -58,6 +60,20 @@ pub struct RefineOptions {
     pub max_side_px: u32,
     /// Which intrinsics are refined with the poses (one camera for every frame).
     pub intrinsics: IntrinsicsMode,
+    /// Where the adjustment starts from.
+    pub start: StartFrom,
+}
+
+/// Where the bundle adjustment starts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum StartFrom {
+    /// The poses the verified pairs' motions imply, tied to the telemetry
+    /// ([`start`]): robust when the telemetry is far off, and it leaves
+    /// out attitude priors the images contradict.
+    Images,
+    /// The telemetry poses themselves.
+    Priors,
 }
 
 impl Default for RefineOptions {
@@ -72,6 +88,7 @@ impl Default for RefineOptions {
             prior: PriorSigma { horizontal_m: 1.0, vertical_m: 1.5, attitude_deg: 2.0 },
             max_side_px: 2000,
             intrinsics: IntrinsicsMode::Fixed,
+            start: StartFrom::Images,
         }
     }
 }
@@ -131,6 +148,10 @@ pub struct FrameResult {
     pub keypoints: usize,
     /// Observations in the final adjustment.
     pub observations: usize,
+    /// How far its attitude prior was from the rotation the images give
+    /// it, degrees, when that was too far for the prior's σ and the
+    /// adjustment left the prior out (its position prior stays).
+    pub attitude_prior_rejected_deg: Option<f64>,
     /// This frame's reprojection error before and after (the before is the
     /// priors with the points triangulated from them).
     pub before: ErrorStats,
@@ -196,6 +217,26 @@ pub struct Refinement {
     pub intrinsics: Correction,
     /// Time per stage.
     pub times: RefineTimes,
+    /// Where the adjustment started.
+    pub start_from: StartFrom,
+    /// How the start from the images went (`None` when started from the priors).
+    pub start: Option<StartSummary>,
+}
+
+/// What the start from the pairs' motions used.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct StartSummary {
+    /// Verified pairs whose relative motion could be decomposed.
+    pub pairs_with_motion: usize,
+    /// Of which averaged.
+    pub rotation_pairs: usize,
+    /// Left out for contradicting the other pairs' rotations.
+    pub rotation_pairs_dropped: usize,
+    /// Pairs whose direction of travel the averaged centres agree with.
+    pub direction_pairs_agreeing: usize,
+    /// Frames whose attitude prior the images contradict (left out of the
+    /// adjustment; each frame says by how much).
+    pub attitude_priors_rejected: usize,
 }
 
 /// Why a capture cannot be refined.
@@ -282,8 +323,9 @@ pub fn refine(dir: &Path, options: &RefineOptions, progress: &dyn Progress) -> R
         .zip(&features)
         .map(|(v, f)| f.positions_px.iter().map(|p| v.camera.ray(p.x, p.y).xy()).collect())
         .collect();
-    // Each verified pair with its inliers, and how many descriptor matches it had.
-    let (verified, descriptor_matches): (Vec<PairMatches>, Vec<usize>) = candidates
+    // Each verified pair with its inliers, how many descriptor matches it
+    // had, and its relative motion when the matches tell it.
+    let verified_pairs: Vec<(PairMatches, usize, Option<motion::Motion>)> = candidates
         .par_iter()
         .filter_map(|&(i, j)| {
             let matches = matching::match_descriptors(&features[i], &features[j], &options.matching);
@@ -293,10 +335,21 @@ pub fn refine(dir: &Path, options: &RefineOptions, progress: &dyn Progress) -> R
             let seed = (i as u64) << 32 | j as u64;
             let inliers = epipolar::verify(&a, &b, focal, &options.ransac, seed);
             progress.advance();
-            (inliers.len() >= options.min_pair_inliers)
-                .then(|| (((i, j), inliers.iter().map(|&k| matches[k]).collect()), matches.len()))
+            (inliers.len() >= options.min_pair_inliers).then(|| {
+                let motion = (options.start == StartFrom::Images).then(|| {
+                    let prior_b_from_a =
+                        views[j].camera_from_world.rotation * views[i].camera_from_world.rotation.inverse();
+                    motion::relative_motion(&a, &b, &inliers, &prior_b_from_a, focal)
+                });
+                let motion = motion.flatten();
+                (((i, j), inliers.iter().map(|&k| matches[k]).collect()), matches.len(), motion)
+            })
         })
-        .unzip();
+        .collect();
+    let motions: Vec<start::PairMotion> =
+        verified_pairs.iter().filter_map(|(((i, j), _), _, m)| m.map(|m| ((*i, *j), m))).collect();
+    let (verified, descriptor_matches): (Vec<PairMatches>, Vec<usize>) =
+        verified_pairs.into_iter().map(|(pair, matches, _)| (pair, matches)).unzip();
     times.matching_s = started.elapsed().as_secs_f64();
     if progress.cancelled() {
         return Err(RefineError::Cancelled);
@@ -305,7 +358,34 @@ pub fn refine(dir: &Path, options: &RefineOptions, progress: &dyn Progress) -> R
     let started = Instant::now();
     progress.stage("bundle adjustment", 1);
     let priors: Vec<Isometry3<f64>> = views.iter().map(|v| v.camera_from_world).collect();
-    let triangulated = triangulated_tracks(&verified, &rays, &features, &priors);
+    let observed = observed_tracks(&verified, &rays, &features);
+    let from_priors = triangulate_all(&observed, &priors);
+    let mut attitude_rejected_deg: Vec<Option<f64>> = vec![None; views.len()];
+    let (initial, start_summary) = match options.start {
+        StartFrom::Priors => (priors.clone(), None),
+        StartFrom::Images => {
+            let s = start::from_motions(&priors, &motions, &options.prior, &start::StartParams::default());
+            attitude_rejected_deg = s.attitude_prior_rejected_deg;
+            let summary = StartSummary {
+                pairs_with_motion: motions.len(),
+                rotation_pairs: s.rotation_pairs,
+                rotation_pairs_dropped: s.rotation_pairs_dropped,
+                direction_pairs_agreeing: s.direction_pairs_agreeing,
+                attitude_priors_rejected: attitude_rejected_deg.iter().flatten().count(),
+            };
+            (s.camera_from_world, Some(summary))
+        }
+    };
+    // A rejected attitude prior is left out (infinite σ); its position stays.
+    let sigma: Vec<PriorSigma> = attitude_rejected_deg
+        .iter()
+        .map(|r| match r {
+            Some(_) => PriorSigma { attitude_deg: f64::INFINITY, ..options.prior },
+            None => options.prior,
+        })
+        .collect();
+    let triangulated =
+        if options.start == StartFrom::Priors { from_priors.clone() } else { triangulate_all(&observed, &initial) };
     if triangulated.len() < MIN_POINTS {
         return Err(RefineError::TooFewMatches {
             path: capture.transforms_path.clone(),
@@ -317,7 +397,10 @@ pub fn refine(dir: &Path, options: &RefineOptions, progress: &dyn Progress) -> R
             hint: geometry_hint(&centres),
         });
     }
-    let first = adjust_rounds(views, &priors, &priors, Correction::default(), triangulated, options);
+    let mut first = adjust_rounds(views, &priors, &sigma, &initial, Correction::default(), triangulated, options);
+    // "Before" is the telemetry's error whatever the start: the points
+    // triangulated from the priors, seen from the priors.
+    first.before_per_frame = reprojection_per_frame(views, &priors, &from_priors);
 
     // Guided matching with the poses now consistent, then the adjustment
     // again on the denser tracks (still against the telemetry priors). The
@@ -344,8 +427,8 @@ pub fn refine(dir: &Path, options: &RefineOptions, progress: &dyn Progress) -> R
             (m.len() >= options.min_pair_inliers).then_some(((i, j), m))
         })
         .collect();
-    let triangulated = triangulated_tracks(&guided, &rays, &features, &consistent);
-    let mut adjusted = adjust_rounds(views, &priors, &consistent, first.intrinsics, triangulated, options);
+    let triangulated = triangulate_all(&observed_tracks(&guided, &rays, &features), &consistent);
+    let mut adjusted = adjust_rounds(views, &priors, &sigma, &consistent, first.intrinsics, triangulated, options);
     adjusted.before_per_frame = first.before_per_frame;
     adjusted.iterations += first.iterations;
     let guided_count: std::collections::HashMap<(usize, usize), usize> =
@@ -376,6 +459,7 @@ pub fn refine(dir: &Path, options: &RefineOptions, progress: &dyn Progress) -> R
             rejected,
             keypoints: features[k].len(),
             observations,
+            attitude_prior_rejected_deg: attitude_rejected_deg[k],
             before: ErrorStats::of(&adjusted.before_per_frame[k]),
             after: ErrorStats::of(&adjusted.after_per_frame[k]),
         });
@@ -393,6 +477,7 @@ pub fn refine(dir: &Path, options: &RefineOptions, progress: &dyn Progress) -> R
             rejected: Some(reason.clone()),
             keypoints: 0,
             observations: 0,
+            attitude_prior_rejected_deg: None,
             before: ErrorStats::default(),
             after: ErrorStats::default(),
         });
@@ -423,25 +508,55 @@ pub fn refine(dir: &Path, options: &RefineOptions, progress: &dyn Progress) -> R
         intrinsics_mode: options.intrinsics,
         intrinsics: adjusted.intrinsics,
         times,
+        start_from: options.start,
+        start: start_summary,
     })
 }
 
-/// The tracks of `pairs`, each triangulated from `camera_from_world`
-/// (those that cannot be are left out).
-fn triangulated_tracks(
+/// The tracks of `pairs`.
+fn observed_tracks(
     pairs: &[PairMatches],
     rays: &[Vec<Vector2<f64>>],
     features: &[Features],
-    camera_from_world: &[Isometry3<f64>],
-) -> Vec<(Vec<tracks::Observation>, Point3<f64>)> {
-    let observed = tracks::build(pairs, |frame, k| {
+) -> Vec<Vec<tracks::Observation>> {
+    tracks::build(pairs, |frame, k| {
         let r = rays[frame][k];
         (nalgebra::Point2::new(r.x, r.y), features[frame].positions_px[k])
-    });
+    })
+}
+
+/// The tracks each triangulated from `camera_from_world` (those that
+/// cannot be are left out).
+fn triangulate_all(
+    observed: &[Vec<tracks::Observation>],
+    camera_from_world: &[Isometry3<f64>],
+) -> Vec<(Vec<tracks::Observation>, Point3<f64>)> {
     observed
-        .into_par_iter()
-        .filter_map(|obs| tracks::triangulate(&obs, camera_from_world, 1.0).map(|p| (obs, p)))
+        .par_iter()
+        .filter_map(|obs| tracks::triangulate(obs, camera_from_world, 1.0).map(|p| (obs.clone(), p)))
         .collect()
+}
+
+/// Each frame's reprojection errors (pixels) of the `triangulated` points
+/// seen from `camera_from_world`, under the prior's intrinsics.
+fn reprojection_per_frame(
+    views: &[View],
+    camera_from_world: &[Isometry3<f64>],
+    triangulated: &[(Vec<tracks::Observation>, Point3<f64>)],
+) -> Vec<Vec<f64>> {
+    let poses: Vec<Pose> = camera_from_world.iter().map(Pose::from_camera_from_world).collect();
+    let mut per_frame = vec![Vec::new(); views.len()];
+    for (obs, point) in triangulated {
+        for o in obs {
+            let camera = &views[o.frame].camera;
+            let ray = camera.ray(o.pixel.x, o.pixel.y).xy();
+            let error =
+                bundle::residual_px(&poses[o.frame], (camera.fx_px, camera.fy_px), &Correction::default(), point, &ray)
+                    .map_or(f64::INFINITY, |r| r.norm());
+            per_frame[o.frame].push(error);
+        }
+    }
+    per_frame
 }
 
 /// Why triangulation failed, when the camera layout says so.
@@ -479,6 +594,7 @@ struct Adjusted {
 fn adjust_rounds(
     views: &[View],
     priors: &[Isometry3<f64>],
+    sigma: &[PriorSigma],
     initial: &[Isometry3<f64>],
     mut intrinsics: Correction,
     triangulated: Vec<(Vec<tracks::Observation>, Point3<f64>)>,
@@ -528,7 +644,7 @@ fn adjust_rounds(
         let mut problem = bundle::Problem {
             poses: &mut poses,
             priors: &prior_poses,
-            sigma: options.prior,
+            sigma,
             focal_px: &focal,
             points: &mut points,
             observations: &observations,

@@ -14,7 +14,10 @@ use serde::Serialize;
 use serde_json::Value;
 
 use super::intrinsics::{Correction, IntrinsicsMode, corrected_opencv};
-use super::{ErrorStats, PRIOR_NAME, PairResult, RefineError, RefineTimes, Refinement, bundle::PriorSigma};
+use super::{
+    ErrorStats, PRIOR_NAME, PairResult, RefineError, RefineTimes, Refinement, StartFrom, StartSummary,
+    bundle::PriorSigma,
+};
 use crate::cloud::{PointCloud, ply};
 use crate::reconstruct::input::{intrinsics_of, opengl_camera_to_world};
 
@@ -225,6 +228,9 @@ struct Report<'a> {
     reprojection_before: ErrorStats,
     reprojection_after: ErrorStats,
     intrinsics: IntrinsicsJson,
+    /// `images` or `priors`, and what the start from the images used.
+    start_from: StartFrom,
+    start: Option<StartSummary>,
     times: RefineTimes,
     frames: Vec<FrameJson<'a>>,
     rejected: Vec<RejectedJson<'a>>,
@@ -256,6 +262,10 @@ struct FrameJson<'a> {
     position_correction_m: [f64; 3],
     /// Angle of the rotation from the prior to the refined attitude.
     rotation_correction_deg: f64,
+    /// Present when the attitude prior contradicted the images and was
+    /// left out: by how much, degrees.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    attitude_prior_rejected_deg: Option<f64>,
     reprojection_before: ErrorStats,
     reprojection_after: ErrorStats,
 }
@@ -283,6 +293,7 @@ impl<'a> Report<'a> {
                     observations: f.observations,
                     position_correction_m: [d.x, d.y, d.z],
                     rotation_correction_deg: rotation,
+                    attitude_prior_rejected_deg: f.attitude_prior_rejected_deg,
                     reprojection_before: f.before,
                     reprojection_after: f.after,
                 })
@@ -313,6 +324,8 @@ impl<'a> Report<'a> {
             reprojection_before: r.before,
             reprojection_after: r.after,
             intrinsics: IntrinsicsJson { mode: r.intrinsics_mode, correction: r.intrinsics },
+            start_from: r.start_from,
+            start: r.start,
             times: r.times,
             frames,
             rejected,
