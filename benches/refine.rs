@@ -74,10 +74,16 @@ fn print_worst(
         })
         .collect();
     rows.sort_by(|a, b| b.0.total_cmp(&a.0));
+    for f in refinement.frames.iter().filter(|f| f.refined.is_none()) {
+        println!("    frame {:3} rejected: {}", f.frame_index, f.rejected.as_deref().unwrap_or_default());
+    }
     for (attitude_deg, centre_m, f) in rows.iter().take(n) {
         println!(
-            "    frame {:3}: {attitude_deg:.3}° {centre_m:.3} m; {} observations, reprojection median {:.2} px",
-            f.frame_index, f.observations, f.after.median_px
+            "    frame {:3}: {attitude_deg:.3}° {centre_m:.3} m; {} observations, reprojection median {:.2} px; prior {:.3} m off",
+            f.frame_index,
+            f.observations,
+            f.after.median_px,
+            (f.prior.inverse().translation.vector - truth[f.frame_index].inverse().translation.vector).norm()
         );
     }
 }

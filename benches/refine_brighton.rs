@@ -10,7 +10,7 @@
 //! triangulation lands anywhere.
 //!
 //! `cargo bench --bench refine_brighton [-- --max-side PX --prior-horizontal-m M
-//! --prior-vertical-m M --prior-attitude-deg D --start images|priors]`
+//! --prior-vertical-m M --prior-attitude-deg D --start auto|images|priors]`
 
 use std::error::Error;
 use std::path::PathBuf;
@@ -56,11 +56,12 @@ fn main() -> Result<(), Box<dyn Error>> {
     let model = twinspect::cloud::read(&data.join("model.laz"))?;
     let model_index = SpatialIndex::new(&model.positions)?;
     println!(
-        "OpenDroneMap model: {} points; priors {} m horizontal, {} m vertical, {}°; frames at most {max_side_px} px; start {start:?}",
+        "OpenDroneMap model: {} points; priors {} m horizontal, {} m vertical, {}°; frames at most {max_side_px} px; start from {:?}",
         model.positions.len(),
         prior.horizontal_m,
         prior.vertical_m,
-        prior.attitude_deg
+        prior.attitude_deg,
+        start.resolved(&prior)
     );
     println!(
         "| intrinsics | frames kept | points | reprojection median px (before → after) | focal px | refine s | \

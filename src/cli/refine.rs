@@ -1,6 +1,6 @@
 //! `twinspect refine CAPTURE_DIR [--out DIR] [--prior-horizontal-m M
 //! --prior-vertical-m M --prior-attitude-deg D] [--intrinsics
-//! fixed|focal|full] [--start images|priors] [--max-keypoints N] [--neighbours N]`: bundle
+//! fixed|focal|full] [--start auto|images|priors] [--max-keypoints N] [--neighbours N]`: bundle
 //! adjustment of the capture's poses with the telemetry as priors.
 
 use std::path::{Path, PathBuf};
@@ -29,8 +29,9 @@ pub struct AdjustmentArgs {
     intrinsics: IntrinsicsMode,
     /// Where the adjustment starts: `images` from the poses the matched pairs' own motions imply,
     /// tied to the telemetry (attitude priors the images contradict are left out, and
-    /// refine.json says which), `priors` from the telemetry as it is.
-    #[arg(long, value_enum, default_value_t = StartFrom::Images)]
+    /// refine.json says which), `priors` from the telemetry as it is, `auto` from the images
+    /// when --prior-attitude-deg is wider than 0.5° (a pair's relative rotation), else the priors.
+    #[arg(long, value_enum, default_value_t = StartFrom::Auto)]
     start: StartFrom,
 }
 

@@ -3,7 +3,12 @@
 //! Candidate pairs come from the prior poses, not from all pairs: each
 //! frame is paired with its nearest frames by camera centre among those
 //! looking the same way (optical axes within a cone), as OpenSfM's and
-//! COLMAP's spatial matchers do with GNSS priors. Matches are mutual
+//! COLMAP's spatial matchers do with GNSS priors, and with the frames
+//! captured just before and after it (OpenSfM's order neighbours): where
+//! the GNSS noise is as large as the spacing of the frames (half a metre
+//! against 0.3 m on the chair's top ring) the nearest by prior are nearly
+//! any of the nearby frames, while consecutive exposures of a flight
+//! always overlap. Matches are mutual
 //! nearest neighbours by Hamming distance that pass Lowe's ratio test.
 //! Once the poses are consistent, [`match_guided`] matches again with the
 //! search limited to each keypoint's epipolar line (COLMAP's guided
@@ -20,6 +25,8 @@ use super::features::{Descriptor, Features, hamming};
 pub struct MatchParams {
     /// Each frame is paired with up to this many neighbours.
     pub neighbours: usize,
+    /// And with this many frames before and after it in capture order.
+    pub order_neighbours: usize,
     /// Optical axes of a pair at most this far apart, degrees.
     pub max_axis_angle_deg: f64,
     /// Lowe's ratio: best distance < ratio × second best.
@@ -30,12 +37,12 @@ pub struct MatchParams {
 
 impl Default for MatchParams {
     fn default() -> Self {
-        MatchParams { neighbours: 8, max_axis_angle_deg: 60.0, ratio: 0.8, max_hamming: 80 }
+        MatchParams { neighbours: 8, order_neighbours: 2, max_axis_angle_deg: 60.0, ratio: 0.8, max_hamming: 80 }
     }
 }
 
 /// Frame pairs `(i, j)` with `i < j`, each once, from the cameras' centres
-/// and optical axes (unit vectors) in the world.
+/// and optical axes (unit vectors) in the world, in capture order.
 pub fn candidate_pairs(centres: &[Vector3<f64>], axes: &[Vector3<f64>], params: &MatchParams) -> Vec<(usize, usize)> {
     let cos_max = params.max_axis_angle_deg.to_radians().cos();
     let mut pairs = std::collections::BTreeSet::new();
@@ -49,6 +56,12 @@ pub fn candidate_pairs(centres: &[Vector3<f64>], axes: &[Vector3<f64>], params: 
         others.sort_by(|a, b| a.0.total_cmp(&b.0));
         for &(_, j) in others.iter().take(params.neighbours) {
             pairs.insert((i.min(j), i.max(j)));
+        }
+        for j in (i + 1..centres.len()).take(params.order_neighbours) {
+            let apart_m = (centres[i] - centres[j]).norm();
+            if axes[i].dot(&axes[j]) >= cos_max && apart_m > 1e-3 {
+                pairs.insert((i, j));
+            }
         }
     }
     pairs.into_iter().collect()
@@ -145,11 +158,27 @@ mod tests {
         let mut axes = vec![Vector3::y(); 5];
         centres.push(Vector3::new(0.5, 0.0, 0.0));
         axes.push(-Vector3::y());
-        let params = MatchParams { neighbours: 2, ..MatchParams::default() };
+        let params = MatchParams { neighbours: 2, order_neighbours: 0, ..MatchParams::default() };
         let pairs = candidate_pairs(&centres, &axes, &params);
         assert!(pairs.iter().all(|&(i, j)| i != 5 && j != 5), "{pairs:?}");
         assert!(pairs.contains(&(0, 1)) && pairs.contains(&(0, 2)) && pairs.contains(&(3, 4)));
         assert!(!pairs.contains(&(0, 4)), "{pairs:?}");
+    }
+
+    #[test]
+    fn frames_pair_with_the_next_ones_captured_however_far_their_priors_put_them() {
+        // Six cameras on a line looking +y, but the priors of 2 and 3
+        // thrown 10 m off to either side.
+        let mut centres: Vec<Vector3<f64>> = (0..6).map(|i| Vector3::new(f64::from(i), 0.0, 0.0)).collect();
+        centres[2].z += 10.0;
+        centres[3].z -= 10.0;
+        let axes = vec![Vector3::y(); 6];
+        let params = MatchParams { neighbours: 1, order_neighbours: 2, ..MatchParams::default() };
+        let pairs = candidate_pairs(&centres, &axes, &params);
+        for pair in [(1, 2), (1, 3), (2, 3), (2, 4), (3, 4), (3, 5)] {
+            assert!(pairs.contains(&pair), "{pair:?} missing from {pairs:?}");
+        }
+        assert!(!pairs.contains(&(0, 3)), "{pairs:?}");
     }
 
     #[test]

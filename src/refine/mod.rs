@@ -68,12 +68,29 @@ pub struct RefineOptions {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum StartFrom {
+    /// Whichever knows the attitude better: the images when the attitude
+    /// prior's σ is wider than a pair's relative rotation
+    /// ([`start::PAIR_ROTATION_SIGMA_DEG`]: consumer GNSS and IMU), the
+    /// priors when it is not (RTK and a survey-grade IMU, where starting
+    /// from the pairs would only add their error).
+    Auto,
     /// The poses the verified pairs' motions imply, tied to the telemetry
     /// ([`start`]): robust when the telemetry is far off, and it leaves
     /// out attitude priors the images contradict.
     Images,
     /// The telemetry poses themselves.
     Priors,
+}
+
+impl StartFrom {
+    /// `Images` or `Priors`: what `Auto` means for priors of `sigma`.
+    pub fn resolved(self, sigma: &PriorSigma) -> StartFrom {
+        match self {
+            StartFrom::Auto if sigma.attitude_deg > start::PAIR_ROTATION_SIGMA_DEG => StartFrom::Images,
+            StartFrom::Auto => StartFrom::Priors,
+            other => other,
+        }
+    }
 }
 
 impl Default for RefineOptions {
@@ -88,7 +105,7 @@ impl Default for RefineOptions {
             prior: PriorSigma { horizontal_m: 1.0, vertical_m: 1.5, attitude_deg: 2.0 },
             max_side_px: 2000,
             intrinsics: IntrinsicsMode::Fixed,
-            start: StartFrom::Images,
+            start: StartFrom::Auto,
         }
     }
 }
@@ -217,7 +234,7 @@ pub struct Refinement {
     pub intrinsics: Correction,
     /// Time per stage.
     pub times: RefineTimes,
-    /// Where the adjustment started.
+    /// Where the adjustment started (`Images` or `Priors`, never `Auto`).
     pub start_from: StartFrom,
     /// How the start from the images went (`None` when started from the priors).
     pub start: Option<StartSummary>,
@@ -297,6 +314,7 @@ pub fn refine(dir: &Path, options: &RefineOptions, progress: &dyn Progress) -> R
     let frame_count = capture.views.len() + capture.skipped.len();
     let mut times = RefineTimes { read_s: started.elapsed().as_secs_f64(), ..RefineTimes::default() };
     let views = &capture.views;
+    let start_from = options.start.resolved(&options.prior);
 
     let started = Instant::now();
     progress.stage("keypoints", views.len());
@@ -336,7 +354,7 @@ pub fn refine(dir: &Path, options: &RefineOptions, progress: &dyn Progress) -> R
             let inliers = epipolar::verify(&a, &b, focal, &options.ransac, seed);
             progress.advance();
             (inliers.len() >= options.min_pair_inliers).then(|| {
-                let motion = (options.start == StartFrom::Images).then(|| {
+                let motion = (start_from == StartFrom::Images).then(|| {
                     let prior_b_from_a =
                         views[j].camera_from_world.rotation * views[i].camera_from_world.rotation.inverse();
                     motion::relative_motion(&a, &b, &inliers, &prior_b_from_a, focal)
@@ -361,8 +379,8 @@ pub fn refine(dir: &Path, options: &RefineOptions, progress: &dyn Progress) -> R
     let observed = observed_tracks(&verified, &rays, &features);
     let from_priors = triangulate_all(&observed, &priors);
     let mut attitude_rejected_deg: Vec<Option<f64>> = vec![None; views.len()];
-    let (initial, start_summary) = match options.start {
-        StartFrom::Priors => (priors.clone(), None),
+    let (initial, start_summary) = match start_from {
+        StartFrom::Auto | StartFrom::Priors => (priors.clone(), None),
         StartFrom::Images => {
             let s = start::from_motions(&priors, &motions, &options.prior, &start::StartParams::default());
             attitude_rejected_deg = s.attitude_prior_rejected_deg;
@@ -385,7 +403,7 @@ pub fn refine(dir: &Path, options: &RefineOptions, progress: &dyn Progress) -> R
         })
         .collect();
     let triangulated =
-        if options.start == StartFrom::Priors { from_priors.clone() } else { triangulate_all(&observed, &initial) };
+        if start_from == StartFrom::Images { triangulate_all(&observed, &initial) } else { from_priors.clone() };
     if triangulated.len() < MIN_POINTS {
         return Err(RefineError::TooFewMatches {
             path: capture.transforms_path.clone(),
@@ -508,7 +526,7 @@ pub fn refine(dir: &Path, options: &RefineOptions, progress: &dyn Progress) -> R
         intrinsics_mode: options.intrinsics,
         intrinsics: adjusted.intrinsics,
         times,
-        start_from: options.start,
+        start_from,
         start: start_summary,
     })
 }
@@ -690,4 +708,18 @@ fn keep_seen_twice(
         .map(|o| bundle::Observation { point: new_index[o.point], ..o })
         .collect();
     (kept_points, kept_colors, observations)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn auto_starts_from_the_images_only_when_the_attitude_prior_is_looser_than_a_pair() {
+        let sigma = |attitude_deg| PriorSigma { horizontal_m: 0.5, vertical_m: 0.5, attitude_deg };
+        assert_eq!(StartFrom::Auto.resolved(&sigma(1.0)), StartFrom::Images);
+        assert_eq!(StartFrom::Auto.resolved(&sigma(0.1)), StartFrom::Priors);
+        assert_eq!(StartFrom::Images.resolved(&sigma(0.1)), StartFrom::Images);
+        assert_eq!(StartFrom::Priors.resolved(&sigma(3.0)), StartFrom::Priors);
+    }
 }

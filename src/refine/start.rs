@@ -39,6 +39,11 @@ use super::motion::Motion;
 /// A verified pair `(a, b)` and the motion from camera a to camera b.
 pub type PairMotion = ((usize, usize), Motion);
 
+/// One σ of a verified pair's relative rotation, degrees: what the
+/// simulator's pairs reach (median error 0.2–0.3°, tenth worst 0.75–1.35°
+/// on the dog and the chair at 640 × 480).
+pub const PAIR_ROTATION_SIGMA_DEG: f64 = 0.5;
+
 /// How much a pair's measurement is trusted.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StartParams {
@@ -58,7 +63,7 @@ pub struct StartParams {
 impl Default for StartParams {
     fn default() -> Self {
         StartParams {
-            rotation_sigma_deg: 0.5,
+            rotation_sigma_deg: PAIR_ROTATION_SIGMA_DEG,
             direction_sigma_deg: 1.0,
             rotation_robust_deg: 2.0,
             direction_robust_deg: 3.0,
@@ -312,9 +317,17 @@ fn average_centres(
     // Each pair's direction in the world: camera a's centre seen from b.
     let directions: Vec<Vector3<f64>> =
         pairs.iter().map(|((_, b), m)| rotations[*b].inverse() * m.a_centre_in_b.into_inner()).collect();
+    // One length for every pair's angle-to-distance weight: the median
+    // chord of the priors. A pair's own chord is no use: where the GNSS
+    // noise is as large as the spacing of the frames it is anything, and
+    // taken from the last iterate it rewards pulling two centres together
+    // (a zero chord satisfies any direction).
+    let mut chords: Vec<f64> = pairs.iter().map(|((a, b), _)| (priors[*a] - priors[*b]).norm()).collect();
+    chords.sort_by(f64::total_cmp);
+    let baseline_m = chords.get(chords.len() / 2).copied().unwrap_or(1.0).max(1e-3);
     let mut centres = priors.to_vec();
     let mut agreeing = 0;
-    for _ in 0..params.iterations {
+    for iteration in 0..params.iterations {
         let mut h = DMatrix::<f64>::zeros(3 * n, 3 * n);
         let mut g = DVector::<f64>::zeros(3 * n);
         for (i, prior) in priors.iter().enumerate() {
@@ -325,10 +338,11 @@ fn average_centres(
         for (((a, b), _), d) in pairs.iter().zip(&directions) {
             let (a, b) = (*a, *b);
             let chord = centres[a] - centres[b];
-            let baseline_m = chord.norm().max(1e-3);
-            // A chord pointing against the direction disagrees as much as it can.
+            // A chord pointing against the direction disagrees as much as
+            // it can. The first solve weighs every pair alike: the priors'
+            // chords say nothing yet.
             let angle = if chord.dot(d) > 0.0 { chord.angle(d) } else { std::f64::consts::PI };
-            let robust = 1.0 / (1.0 + (angle / robust_rad).powi(2));
+            let robust = if iteration == 0 { 1.0 } else { 1.0 / (1.0 + (angle / robust_rad).powi(2)) };
             if robust > 0.5 {
                 agreeing += 1;
             }
