@@ -36,6 +36,9 @@ fn flag(name: &str) -> bool {
 
 /// F-score of the `mvs` cloud of `dir` after `truth_from_cloud` (the
 /// gauge the images cannot see: a shared GNSS bias moves the whole model).
+/// The reconstruction's volume is the structure's, carried into the
+/// cloud's frame: given in the truth's, a half-metre bias would cut a
+/// small scene in half.
 fn f_score(
     dir: &Path,
     scene: &Scene,
@@ -43,8 +46,16 @@ fn f_score(
     truth_from_cloud: &Similarity3<f64>,
 ) -> Result<f64, Box<dyn Error>> {
     let (volume_min, volume_max) = synthetic::structure_volume(scene, 0.05, reconstruct::bounds::GROUND_CLEARANCE_M);
-    let options =
-        ReconstructOptions::new(Preset::Standard, BoundsSource::Given(Aabb { min: volume_min, max: volume_max }));
+    let cloud_from_truth = truth_from_cloud.inverse();
+    let corners: Vec<nalgebra::Point3<f64>> = (0..8)
+        .map(|k| {
+            let pick = |bit: usize, axis: usize| if k >> bit & 1 == 1 { volume_max[axis] } else { volume_min[axis] };
+            cloud_from_truth * nalgebra::Point3::new(pick(0, 0), pick(1, 1), pick(2, 2))
+        })
+        .collect();
+    let min = corners.iter().fold(corners[0], |m, c| m.inf(c));
+    let max = corners.iter().fold(corners[0], |m, c| m.sup(c));
+    let options = ReconstructOptions::new(Preset::Standard, BoundsSource::Given(Aabb { min, max }));
     let result = reconstruct::reconstruct_mvs(dir, &options, &reconstruct::Silent)?;
     let (min, max) = scene.bounds();
     let moved: Vec<_> = result.cloud.positions.iter().map(|p| truth_from_cloud * p).collect();
