@@ -179,18 +179,17 @@ fn fitted(
     for _ in 0..50 {
         let basis = tangent_basis(&t);
         let e = essential(&r, &t);
+        // Forward differences: the matrix one small step along each of the
+        // five parameters (the same for every match).
+        let nudged: [Matrix3<f64>; 5] = std::array::from_fn(|k| {
+            let (rk, tk) = step(&r, &t, &basis, &SVector::<f64, 5>::from_fn(|i, _| if i == k { 1e-7 } else { 0.0 }));
+            essential(&rk, &tk)
+        });
         let mut h = SMatrix::<f64, 5, 5>::zeros();
         let mut g = SVector::<f64, 5>::zeros();
         for (pa, pb) in matches {
             let residual = sampson_signed(&e, pa, pb);
-            // Forward differences: five parameters, a few hundred matches.
-            let mut jacobian = SVector::<f64, 5>::zeros();
-            for k in 0..5 {
-                let mut d = SVector::<f64, 5>::zeros();
-                d[k] = 1e-7;
-                let (rk, tk) = step(&r, &t, &basis, &d);
-                jacobian[k] = (sampson_signed(&essential(&rk, &tk), pa, pb) - residual) / 1e-7;
-            }
+            let jacobian = SVector::<f64, 5>::from_fn(|k, _| (sampson_signed(&nudged[k], pa, pb) - residual) / 1e-7);
             let weight = 1.0 / (1.0 + (residual / scale).powi(2));
             h += jacobian * jacobian.transpose() * weight;
             g += jacobian * (residual * weight);
