@@ -189,6 +189,11 @@ pub(crate) fn corrected_opencv(prior: &Intrinsics, correction: &Correction) -> (
     let Some(coefficients) = normal.cholesky().map(|c| c.solve(&rhs)) else {
         return (Intrinsics { camera, distortion: prior.distortion }, f64::INFINITY);
     };
+    // A coefficient of 1e-12 moves no pixel: what the fit leaves of a map
+    // with no distortion (a focal-only correction of an undistorted camera
+    // composes to p·(1 + s)/(1 + s), exact but for rounding) is written as
+    // none, not as 2e-16.
+    let coefficients = coefficients.map(|c| if c.abs() < 1e-12 { 0.0 } else { c });
     let distortion = Distortion { k1: coefficients[0], k2: coefficients[1], p1: coefficients[2], p2: coefficients[3] };
     let fit_error_px = samples
         .iter()
@@ -254,6 +259,16 @@ mod tests {
         let (x, y) = written.distortion.apply(p.x, p.y);
         let theirs = (w.fx_px * x + w.cx_px, w.fy_px * y + w.cy_px);
         assert!((ours.0 - theirs.0).abs() < 1e-9 && (ours.1 - theirs.1).abs() < 1e-9, "{ours:?} vs {theirs:?}");
+    }
+
+    #[test]
+    fn a_focal_only_correction_of_an_undistorted_camera_writes_no_distortion_at_all() {
+        let camera = Pinhole { width_px: 320, height_px: 240, fx_px: 249.6, fy_px: 249.6, cx_px: 160.0, cy_px: 120.0 };
+        let prior = Intrinsics { camera, distortion: Distortion::default() };
+        for focal_scale in [-0.0384, -0.0333, 0.017, 0.05] {
+            let (written, _) = corrected_opencv(&prior, &Correction { focal_scale, ..Correction::default() });
+            assert_eq!(written.distortion, Distortion::default(), "focal scale {focal_scale}");
+        }
     }
 
     #[test]
