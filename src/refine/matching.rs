@@ -45,23 +45,20 @@ impl Default for MatchParams {
 /// and optical axes (unit vectors) in the world, in capture order.
 pub fn candidate_pairs(centres: &[Vector3<f64>], axes: &[Vector3<f64>], params: &MatchParams) -> Vec<(usize, usize)> {
     let cos_max = params.max_axis_angle_deg.to_radians().cos();
+    // Looking the same way, and not from the same place (two exposures
+    // from one place see no parallax).
+    let may_pair =
+        |i: usize, j: usize| i != j && axes[i].dot(&axes[j]) >= cos_max && (centres[i] - centres[j]).norm() > 1e-3;
     let mut pairs = std::collections::BTreeSet::new();
     for i in 0..centres.len() {
-        let mut others: Vec<(f64, usize)> = (0..centres.len())
-            .filter(|&j| j != i && axes[i].dot(&axes[j]) >= cos_max)
-            .map(|j| ((centres[i] - centres[j]).norm(), j))
-            // Two exposures from the same place see no parallax.
-            .filter(|(d, _)| *d > 1e-3)
-            .collect();
+        let mut others: Vec<(f64, usize)> =
+            (0..centres.len()).filter(|&j| may_pair(i, j)).map(|j| ((centres[i] - centres[j]).norm(), j)).collect();
         others.sort_by(|a, b| a.0.total_cmp(&b.0));
         for &(_, j) in others.iter().take(params.neighbours) {
             pairs.insert((i.min(j), i.max(j)));
         }
-        for j in (i + 1..centres.len()).take(params.order_neighbours) {
-            let apart_m = (centres[i] - centres[j]).norm();
-            if axes[i].dot(&axes[j]) >= cos_max && apart_m > 1e-3 {
-                pairs.insert((i, j));
-            }
+        for j in (i + 1..centres.len()).take(params.order_neighbours).filter(|&j| may_pair(i, j)) {
+            pairs.insert((i, j));
         }
     }
     pairs.into_iter().collect()
@@ -125,7 +122,7 @@ fn best_match(
 /// for normalised image points) from their camera-from-world poses.
 pub fn essential(camera_a_from_world: &Isometry3<f64>, camera_b_from_world: &Isometry3<f64>) -> Matrix3<f64> {
     let b_from_a = camera_b_from_world * camera_a_from_world.inverse();
-    b_from_a.translation.vector.cross_matrix() * b_from_a.rotation.to_rotation_matrix().into_inner()
+    super::motion::essential(&b_from_a.rotation, &b_from_a.translation.vector)
 }
 
 /// Mutual nearest neighbours among the keypoints within `max_px` (Sampson

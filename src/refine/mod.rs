@@ -354,12 +354,13 @@ pub fn refine(dir: &Path, options: &RefineOptions, progress: &dyn Progress) -> R
             let inliers = epipolar::verify(&a, &b, focal, &options.ransac, seed);
             progress.advance();
             (inliers.len() >= options.min_pair_inliers).then(|| {
-                let motion = (start_from == StartFrom::Images).then(|| {
-                    let prior_b_from_a =
-                        views[j].camera_from_world.rotation * views[i].camera_from_world.rotation.inverse();
-                    motion::relative_motion(&a, &b, &inliers, &prior_b_from_a, focal)
-                });
-                let motion = motion.flatten();
+                let motion = (start_from == StartFrom::Images)
+                    .then(|| {
+                        let prior_b_from_a =
+                            views[j].camera_from_world.rotation * views[i].camera_from_world.rotation.inverse();
+                        motion::relative_motion(&a, &b, &inliers, &prior_b_from_a, focal)
+                    })
+                    .flatten();
                 (((i, j), inliers.iter().map(|&k| matches[k]).collect()), matches.len(), motion)
             })
         })
@@ -402,8 +403,10 @@ pub fn refine(dir: &Path, options: &RefineOptions, progress: &dyn Progress) -> R
             None => options.prior,
         })
         .collect();
-    let triangulated =
-        if start_from == StartFrom::Images { triangulate_all(&observed, &initial) } else { from_priors.clone() };
+    // "Before" is the telemetry's error whatever the start: the points
+    // triangulated from the priors, seen from the priors.
+    let before_per_frame = reprojection_per_frame(views, &priors, &from_priors);
+    let triangulated = if start_from == StartFrom::Images { triangulate_all(&observed, &initial) } else { from_priors };
     if triangulated.len() < MIN_POINTS {
         return Err(RefineError::TooFewMatches {
             path: capture.transforms_path.clone(),
@@ -416,9 +419,7 @@ pub fn refine(dir: &Path, options: &RefineOptions, progress: &dyn Progress) -> R
         });
     }
     let mut first = adjust_rounds(views, &priors, &sigma, &initial, Correction::default(), triangulated, options);
-    // "Before" is the telemetry's error whatever the start: the points
-    // triangulated from the priors, seen from the priors.
-    first.before_per_frame = reprojection_per_frame(views, &priors, &from_priors);
+    first.before_per_frame = before_per_frame;
 
     // Guided matching with the poses now consistent, then the adjustment
     // again on the denser tracks (still against the telemetry priors). The

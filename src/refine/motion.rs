@@ -105,8 +105,8 @@ pub fn relative_motion(
     })
 }
 
-/// `[t]×·R`: `x_bᵀ E x_a = 0` for every match of the motion.
-fn essential(b_from_a: &UnitQuaternion<f64>, t: &Unit<Vector3<f64>>) -> Matrix3<f64> {
+/// `[t]×·R`: `x_bᵀ E x_a = 0` for every match of the motion `x_b = R·x_a + t`.
+pub(super) fn essential(b_from_a: &UnitQuaternion<f64>, t: &Vector3<f64>) -> Matrix3<f64> {
     t.cross_matrix() * b_from_a.to_rotation_matrix().into_inner()
 }
 

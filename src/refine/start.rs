@@ -265,10 +265,7 @@ fn average_rotations(
             let w = pair_weight / (1.0 + (r.norm() / robust_rad).powi(2));
             let ja = motion.b_from_a.to_rotation_matrix().into_inner();
             let jb = -Matrix3::identity();
-            add_block(&mut h, a, a, &(ja.transpose() * ja * w));
-            add_block(&mut h, a, b, &(ja.transpose() * jb * w));
-            add_block(&mut h, b, a, &(jb.transpose() * ja * w));
-            add_block(&mut h, b, b, &(jb.transpose() * jb * w));
+            add_pair(&mut h, (a, b), (&ja, &jb), &(Matrix3::identity() * w));
             add_vector(&mut g, a, &(ja.transpose() * r * w));
             add_vector(&mut g, b, &(jb.transpose() * r * w));
         }
@@ -348,10 +345,8 @@ fn average_centres(
             }
             let w = robust / (baseline_m * direction_sigma_rad).powi(2);
             let projector = (Matrix3::identity() - d * d.transpose()) * w;
-            add_block(&mut h, a, a, &projector);
-            add_block(&mut h, b, b, &projector);
-            add_block(&mut h, a, b, &-projector);
-            add_block(&mut h, b, a, &-projector);
+            // The residual P·(c_a − c_b): Jacobians I and −I.
+            add_pair(&mut h, (a, b), (&Matrix3::identity(), &-Matrix3::identity()), &projector);
         }
         let Some(cholesky) = h.cholesky() else { break };
         let solution = cholesky.solve(&g);
@@ -366,6 +361,20 @@ fn average_centres(
         }
     }
     (centres, agreeing)
+}
+
+/// A pair term's share `Jᵀ·W·J` of the normal matrix, for a residual of
+/// frames `a` and `b` with Jacobian blocks `(J_a, J_b)` and weight `W`.
+fn add_pair(
+    h: &mut DMatrix<f64>,
+    (a, b): (usize, usize),
+    (ja, jb): (&Matrix3<f64>, &Matrix3<f64>),
+    weight: &Matrix3<f64>,
+) {
+    add_block(h, a, a, &(ja.transpose() * weight * ja));
+    add_block(h, a, b, &(ja.transpose() * weight * jb));
+    add_block(h, b, a, &(jb.transpose() * weight * ja));
+    add_block(h, b, b, &(jb.transpose() * weight * jb));
 }
 
 fn add_block(h: &mut DMatrix<f64>, row: usize, column: usize, block: &Matrix3<f64>) {
