@@ -277,9 +277,15 @@ impl Bvh {
 
     /// Distance from `p` to the nearest triangle, if one lies within `max_distance_m`.
     pub fn nearest_distance_m(&self, p: &Point3<f64>, max_distance_m: f64) -> Option<f64> {
+        self.nearest_point(p, max_distance_m).map(|(_, d)| d)
+    }
+
+    /// The point of the nearest triangle closest to `p` and its distance,
+    /// if one lies within `max_distance_m`.
+    pub fn nearest_point(&self, p: &Point3<f64>, max_distance_m: f64) -> Option<(Point3<f64>, f64)> {
         let root = self.nodes.first()?;
         let mut best_sq = max_distance_m * max_distance_m;
-        let mut found = false;
+        let mut best = None;
         if root.bounds.distance_sq_m2(p) > best_sq {
             return None;
         }
@@ -299,7 +305,7 @@ impl Bvh {
                     let d2 = (q - p).norm_squared();
                     if d2 <= best_sq {
                         best_sq = d2;
-                        found = true;
+                        best = Some(q);
                     }
                 }
                 continue;
@@ -316,7 +322,7 @@ impl Bvh {
                 }
             }
         }
-        found.then(|| best_sq.sqrt())
+        best.map(|q| (q, best_sq.sqrt()))
     }
 }
 

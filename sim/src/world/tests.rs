@@ -364,6 +364,24 @@ fn labelling_by_nearest_part_keeps_the_body_beside_a_removed_tail_unchanged() {
 }
 
 #[test]
+fn a_noisy_point_off_a_changed_face_that_the_other_variant_shares_is_unchanged_and_one_off_a_moved_face_is_changed() {
+    // The chair's right front arm post is lengthened upwards (0.78–0.975 m
+    // to 0.78–1.225 m, same footprint): its lower front face is in both
+    // variants. A reconstruction 2.5 cm in front of that face, past the
+    // 1.6 cm least change, is still that face's noise.
+    let chair = ChangeTruth::builtin("chair").unwrap();
+    let front_of_post = Point3::new(0.4, -0.345 - 0.025, 0.85);
+    assert_eq!(chair.label_variant_points(Variant::Reference, &[front_of_post], 0.04, 0.016), [false]);
+    assert_eq!(chair.label_variant_points(Variant::Damaged, &[front_of_post], 0.04, 0.016), [false]);
+    // The old armrest's top (z 1.025) away from the posts moved 25 cm: a
+    // point 2.5 cm above it is changed, on the surface or off it.
+    for lift_m in [0.0, 0.025] {
+        let above_armrest = Point3::new(0.4, 0.0, 1.025 + lift_m);
+        assert_eq!(chair.label_variant_points(Variant::Reference, &[above_armrest], 0.04, 0.016), [true], "{lift_m}");
+    }
+}
+
+#[test]
 fn every_scene_has_a_change_the_truth_places_where_its_parts_are() {
     for name in BUILTIN_SCENES {
         let truth = ChangeTruth::builtin(name).unwrap();

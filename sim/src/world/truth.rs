@@ -179,13 +179,15 @@ impl ChangeTruth {
     /// For each point of a model of `variant` (ENU metres), whether it
     /// shows a change: the surface of that variant nearest to it, within
     /// `max_m`, is a changed part, and the other variant has no surface
-    /// within `min_change_m` of it. Unlike [`ChangeTruth::label_points`], a
+    /// within `min_change_m` of the point's foot on it (the part's point
+    /// nearest to it). Unlike [`ChangeTruth::label_points`], a
     /// point on an unchanged surface next to a change (where a removed part
     /// was attached) and a point of a replaced part that the replacement
     /// still covers (the flat rim of a dented panel, the pivot of a swung
     /// arm) stay unchanged: no comparison of the two variants could see a
-    /// difference there. A noisy point off a changed part within `max_m`
-    /// counts as changed; points farther than `max_m` from every surface
+    /// difference there, nor can it for a noisy point off such a covered
+    /// face (the foot decides, not the noisy sample). A noisy point off an
+    /// uncovered face of a changed part within `max_m` counts as changed; points farther than `max_m` from every surface
     /// (floaters) do not.
     pub fn label_variant_points(
         &self,
@@ -203,14 +205,19 @@ impl ChangeTruth {
         points
             .par_iter()
             .map(|p| {
-                let on_changed = match (own.0.nearest_distance_m(p, max_m), own.1.nearest_distance_m(p, max_m)) {
-                    (Some(c), Some(u)) => c < u,
-                    (Some(_), None) => true,
-                    (None, _) => false,
+                let foot = match (own.0.nearest_point(p, max_m), own.1.nearest_distance_m(p, max_m)) {
+                    (Some((foot, c)), Some(u)) if c < u => foot,
+                    (Some((foot, _)), None) => foot,
+                    _ => return false,
                 };
-                on_changed
-                    && other.0.nearest_distance_m(p, min_change_m).is_none()
-                    && other.1.nearest_distance_m(p, min_change_m).is_none()
+                // The surface point the sample stands for, not the noisy
+                // sample itself, decides: a point a few centimetres off a
+                // changed part's face that the other variant shares (the
+                // lower half of a lengthened post) is noise of an unchanged
+                // surface, however far its noise carries it from the other
+                // variant.
+                other.0.nearest_distance_m(&foot, min_change_m).is_none()
+                    && other.1.nearest_distance_m(&foot, min_change_m).is_none()
             })
             .collect()
     }
