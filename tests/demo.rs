@@ -76,6 +76,14 @@ async fn dog_demo() {
     // than one is a regression.
     assert!(summary.false_defects <= 1, "{:?}", summary.defects.defects);
     assert!(summary.point_precision > 0.8 && summary.point_recall > 0.8, "{summary:?}");
+    // The recall by size of the true change pools to the recall, and the
+    // tail's bulk (the last, open band: nothing of the damaged dog near)
+    // is found almost whole.
+    let bands = &summary.point_recall_by_change;
+    let (points, found) = bands.iter().fold((0, 0), |(p, f), b| (p + b.points, f + b.found));
+    assert!((found as f64 / points as f64 - summary.point_recall).abs() < 1e-9, "{bands:?}");
+    let bulk = bands.last().unwrap();
+    assert!(bulk.to_m.is_infinite() && bulk.points > 0 && bulk.recall > 0.9, "{bands:?}");
 
     // The store holds the asset, its baseline (the reference flight's
     // cloud) and the inspection with its defects.

@@ -148,6 +148,17 @@ fn print_table(summaries: &[SceneSummary]) {
         );
     }
     for s in summaries {
+        let bands: Vec<String> = s
+            .point_recall_by_change
+            .iter()
+            .map(|b| {
+                let to = if b.to_m.is_finite() { format!("{:.1}", 100.0 * b.to_m) } else { "∞".into() };
+                format!("{:.1}–{to} cm {:.2} ({})", 100.0 * b.from_m, b.recall, b.points)
+            })
+            .collect();
+        println!("{:<7} point recall by true change (points): {}", s.name, bands.join(", "));
+    }
+    for s in summaries {
         for d in &s.defects.defects {
             let [x, y, z] = d.centroid_m;
             println!(

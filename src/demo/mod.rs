@@ -78,6 +78,13 @@ pub const TRUTH_TOLERANCE_FRACTION: f64 = 0.02;
 /// two models of the same surface are not told apart.
 pub const TRUTH_MIN_CHANGE_FRACTION: f64 = 0.01;
 
+/// The lower edges of the bands of true change size (fractions of the
+/// diagonal, the first the truth's least change) over which the demo
+/// reports point recall: a change of a few centimetres beside an
+/// unchanged part is lost in the models' blur of a few pixel footprints,
+/// one of ten centimetres is not, and the single recall figure mixes them.
+pub const RECALL_BAND_FRACTIONS: [f64; 5] = [TRUTH_MIN_CHANGE_FRACTION, 0.015, 0.02, 0.03, 0.05];
+
 /// The telemetry's uncertainty (one σ) the pose refinement is told: the
 /// simulator's GNSS is RTK-grade (white noise 1 cm horizontal and 1.5 cm
 /// vertical, a wandering 1 cm bias) and the pose at exposure time is
@@ -141,6 +148,9 @@ pub struct SceneSummary {
     pub defect_precision: f64,
     /// Defect-level recall (changes found / changes).
     pub defect_recall: f64,
+    /// Point-level recall by the size of the true change
+    /// ([`RECALL_BAND_FRACTIONS`]): what the models resolve.
+    pub point_recall_by_change: Vec<score::RecallBand>,
     /// Reading, aligning and comparing the two clouds, seconds.
     pub compare_s: f64,
     /// The whole scene, seconds.
@@ -299,6 +309,8 @@ pub async fn run_scene(
         reference: config.out_dir.join("truth_reference.txt"),
         current: config.out_dir.join("truth_current.txt"),
     };
+    let band_edges_m: Vec<f64> = RECALL_BAND_FRACTIONS.iter().map(|f| f * diagonal_m).collect();
+    let mut bands = Vec::with_capacity(2);
     for (variant, ply, labels) in [
         (Variant::Reference, reference_ply, &truth_files.reference),
         (Variant::Damaged, current_ply, &truth_files.current),
@@ -307,6 +319,7 @@ pub async fn run_scene(
         let changed = truth.label_variant_points(variant, &cloud.positions, tolerance_m, min_change_m);
         let text: String = changed.iter().map(|&c| if c { "1\n" } else { "0\n" }).collect();
         crate::fs_atomic::write(labels, text.as_bytes())?;
+        bands.push(change_size_bands(&truth, variant, &cloud.positions, tolerance_m, &band_edges_m, &changed));
     }
     // Both clouds are in the asset's georeferenced ENU frame at true scale
     // (the poses come from RTK GNSS): ICP starts where they are and stays
@@ -329,6 +342,10 @@ pub async fn run_scene(
     let compare_s = timings.read_s + timings.register_s + timings.compare_s;
     let metrics = inspected.outcome.metrics.ok_or_else(|| DemoError::NoMetrics(scene.to_string()))?;
     let scored = score::score(&inspected.outcome.comparison.defects, &changes, tolerance_m);
+    let comparison = &inspected.outcome.comparison;
+    let found: Vec<bool> = comparison.reference.changed.iter().chain(&comparison.current.changed).copied().collect();
+    let band_of_point: Vec<Option<usize>> = bands.concat();
+    let point_recall_by_change = score::recall_by_change_size(&band_edges_m, &band_of_point, &found);
     phases.end(
         "inspect",
         t,
@@ -347,6 +364,7 @@ pub async fn run_scene(
         point_recall: metrics.points.recall,
         defect_precision: ratio(scored.defects.len() - scored.false_defects, scored.defects.len()),
         defect_recall: ratio(scored.found, scored.expected),
+        point_recall_by_change,
         compare_s,
         total_s: started.elapsed().as_secs_f64(),
         phases: phases.list,
@@ -617,6 +635,29 @@ fn expected_changes(truth: &ChangeTruth) -> Vec<ExpectedChange> {
 }
 
 /// The diagonal of the reference structure's bounding box, metres.
+/// Each point's band of true change size (`edges_m` ascending, the first
+/// the truth's least change, so a point is in a band exactly when
+/// `changed` says so): the last edge at which it is still labelled changed.
+fn change_size_bands(
+    truth: &ChangeTruth,
+    variant: Variant,
+    positions: &[nalgebra::Point3<f64>],
+    tolerance_m: f64,
+    edges_m: &[f64],
+    changed: &[bool],
+) -> Vec<Option<usize>> {
+    let mut bands: Vec<Option<usize>> = changed.iter().map(|&c| c.then_some(0)).collect();
+    for (b, &edge_m) in edges_m.iter().enumerate().skip(1) {
+        let still = truth.label_variant_points(variant, positions, tolerance_m, edge_m);
+        for (band, still) in bands.iter_mut().zip(still) {
+            if still && band.is_some() {
+                *band = Some(b);
+            }
+        }
+    }
+    bands
+}
+
 fn structure_diagonal_m(truth: &ChangeTruth) -> f64 {
     let (min, max) = truth.reference.bounds();
     (max - min).norm()

@@ -58,6 +58,54 @@ pub struct DefectScore {
     pub defects: Vec<ScoredDefect>,
 }
 
+/// The point-level recall over the truth's changed points whose change is
+/// of one size: how far the other variant's surface lies from the point's
+/// foot on its changed part, between `from_m` and `to_m`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RecallBand {
+    /// The band's least change, metres.
+    pub from_m: f64,
+    /// Its greatest (infinite for the last band: the other variant has
+    /// no surface near at all).
+    #[serde(serialize_with = "finite_or_null")]
+    pub to_m: f64,
+    /// Changed points (both clouds) in it.
+    pub points: usize,
+    /// Of those, in a defect.
+    pub found: usize,
+    /// found / points (1 for an empty band, as [`crate::compare::metrics`] does).
+    pub recall: f64,
+}
+
+fn finite_or_null<S: serde::Serializer>(value: &f64, serializer: S) -> Result<S::Ok, S::Error> {
+    if value.is_finite() { serializer.serialize_f64(*value) } else { serializer.serialize_none() }
+}
+
+/// Point-level recall per band of true change size. `edges_m` are the
+/// bands' lower edges, ascending (the last band is open above);
+/// `band_of_point` holds each changed point's band (None for unchanged
+/// points) and `found` whether the comparison put it in a defect.
+pub fn recall_by_change_size(edges_m: &[f64], band_of_point: &[Option<usize>], found: &[bool]) -> Vec<RecallBand> {
+    let mut counts = vec![(0usize, 0usize); edges_m.len()];
+    for (band, &found) in band_of_point.iter().zip(found) {
+        if let Some(b) = band.filter(|&b| b < counts.len()) {
+            counts[b].0 += 1;
+            counts[b].1 += usize::from(found);
+        }
+    }
+    counts
+        .iter()
+        .enumerate()
+        .map(|(b, &(points, found))| RecallBand {
+            from_m: edges_m[b],
+            to_m: edges_m.get(b + 1).copied().unwrap_or(f64::INFINITY),
+            points,
+            found,
+            recall: if points == 0 { 1.0 } else { found as f64 / points as f64 },
+        })
+        .collect()
+}
+
 /// Scores `defects` against `changes` with a box margin of `margin_m`.
 pub fn score(defects: &[Defect], changes: &[ExpectedChange], margin_m: f64) -> DefectScore {
     let scored: Vec<ScoredDefect> = defects
@@ -153,6 +201,21 @@ mod tests {
         assert_eq!(beyond.defects[0].change_id, None);
         let overlap = score(&[defect(1, [0.9, 0.5, 0.5])], &changes, 0.0);
         assert_eq!(overlap.defects[0].change_id.as_deref(), Some("a"));
+    }
+
+    #[test]
+    fn recall_by_change_size_counts_each_changed_point_in_its_band_and_an_empty_band_scores_one() {
+        let edges = [0.02, 0.04, 0.08];
+        let bands = [Some(0), Some(0), Some(0), Some(0), Some(2), None, Some(2)];
+        let found = [true, false, false, false, true, true, true];
+        let by_size = recall_by_change_size(&edges, &bands, &found);
+        let rows: Vec<(f64, usize, usize, f64)> =
+            by_size.iter().map(|b| (b.from_m, b.points, b.found, b.recall)).collect();
+        assert_eq!(rows, vec![(0.02, 4, 1, 0.25), (0.04, 0, 0, 1.0), (0.08, 2, 2, 1.0)]);
+        assert_eq!((by_size[0].to_m, by_size[1].to_m), (0.04, 0.08));
+        assert!(by_size[2].to_m.is_infinite());
+        let json = serde_json::to_value(&by_size[2]).unwrap();
+        assert!(json["to_m"].is_null(), "{json}");
     }
 
     #[test]
