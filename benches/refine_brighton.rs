@@ -7,7 +7,8 @@
 //! after a rigid ICP (both are at true scale), whose transform says how far
 //! the two georeferences differ. Besides median and 90th percentile, the
 //! share of sparse points within 0.5 m of the model, because a wrong
-//! triangulation lands anywhere.
+//! triangulation lands anywhere; and the same over the points above the
+//! model's footprint, since ODM reconstructed no sea.
 //!
 //! `cargo bench --bench refine_brighton [-- --max-side PX --prior-horizontal-m M
 //! --prior-vertical-m M --prior-attitude-deg D --start auto|images|priors]`
@@ -27,6 +28,10 @@ use twinspect::registration::{InitialGuess, RegistrationConfig, register};
 /// UTM zone of the OpenDroneMap model (its GeoTIFF keys: EPSG 32615).
 const ZONE: u8 = 15;
 
+/// A sparse point is over the model when a model point lies within this
+/// distance of it horizontally.
+const FOOTPRINT_M: f64 = 1.0;
+
 fn argument(name: &str) -> Option<String> {
     let args: Vec<String> = std::env::args().collect();
     args.iter().position(|a| a == name).and_then(|i| args.get(i + 1).cloned())
@@ -34,6 +39,9 @@ fn argument(name: &str) -> Option<String> {
 
 /// Median, 90th percentile and the share within 0.5 m.
 fn summary(mut values: Vec<f64>) -> (f64, f64, f64) {
+    if values.is_empty() {
+        return (f64::NAN, f64::NAN, f64::NAN);
+    }
     values.sort_by(f64::total_cmp);
     let at = |q: f64| values[((values.len() - 1) as f64 * q).round() as usize];
     let near = values.iter().filter(|d| **d <= 0.5).count() as f64 / values.len() as f64;
@@ -55,6 +63,12 @@ fn main() -> Result<(), Box<dyn Error>> {
     let (prior_sigma_m, prior_sigma_deg) = (prior.horizontal_m.max(prior.vertical_m), prior.attitude_deg);
     let model = twinspect::cloud::read(&data.join("model.laz"))?;
     let model_index = SpatialIndex::new(&model.positions)?;
+    // The model seen from above: where ODM reconstructed nothing (the sea,
+    // the frames' edges) a sparse point's distance to it says nothing of
+    // our error.
+    let flat = |p: &Point3<f64>| Point3::new(p.x, p.y, 0.0);
+    let footprint = SpatialIndex::new(&model.positions.iter().map(flat).collect::<Vec<_>>())?;
+    let over_model = |p: &Point3<f64>| footprint.nearest_within(&flat(p), FOOTPRINT_M).is_some();
     println!(
         "OpenDroneMap model: {} points; priors {} m horizontal, {} m vertical, {}°; frames at most {max_side_px} px; start from {:?}",
         model.positions.len(),
@@ -96,10 +110,20 @@ fn main() -> Result<(), Box<dyn Error>> {
             ..RegistrationConfig::default()
         };
         // A refusal is a result here: it says the two clouds do not overlap.
+        let mut footprint_line = String::new();
         let icp_column = match register(&model, &sparse, &config) {
             Ok(icp) => {
                 let moved: Vec<Point3<f64>> = utm.iter().map(|p| icp.reference_from_current * p).collect();
                 let (median, p90, near) = summary(distances(&moved));
+                let (over, beside): (Vec<Point3<f64>>, Vec<Point3<f64>>) = moved.iter().partition(|p| over_model(p));
+                let (over_median, over_p90, over_near) = summary(distances(&over));
+                footprint_line = format!(
+                    "  after ICP, the {} points over the model (one within {FOOTPRINT_M} m horizontally): median {over_median:.2} m, \
+                     p90 {over_p90:.2} m, {:.0} % within 0.5 m; {} points beside it",
+                    over.len(),
+                    100.0 * over_near,
+                    beside.len()
+                );
                 let centroid = utm.iter().map(|p| p.coords).sum::<nalgebra::Vector3<f64>>() / utm.len() as f64;
                 let offset_m = (icp.reference_from_current * Point3::from(centroid) - Point3::from(centroid)).norm();
                 let degrees = icp.reference_from_current.isometry.rotation.angle().to_degrees();
@@ -119,6 +143,9 @@ fn main() -> Result<(), Box<dyn Error>> {
             transforms["fl_x"].as_f64().unwrap_or(f64::NAN),
             100.0 * raw_near,
         );
+        if !footprint_line.is_empty() {
+            println!("{footprint_line}");
+        }
         let moved: Vec<String> = refinement
             .frames
             .iter()
