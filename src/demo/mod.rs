@@ -634,7 +634,6 @@ fn expected_changes(truth: &ChangeTruth) -> Vec<ExpectedChange> {
         .collect()
 }
 
-/// The diagonal of the reference structure's bounding box, metres.
 /// Each point's band of true change size (`edges_m` ascending, the first
 /// the truth's least change, so a point is in a band exactly when
 /// `changed` says so): the last edge at which it is still labelled changed.
@@ -658,6 +657,7 @@ fn change_size_bands(
     bands
 }
 
+/// The diagonal of the reference structure's bounding box, metres.
 fn structure_diagonal_m(truth: &ChangeTruth) -> f64 {
     let (min, max) = truth.reference.bounds();
     (max - min).norm()

@@ -602,19 +602,25 @@ mod tests {
     }
 
     #[test]
-    fn nearest_distances_match_brute_force_within_a_micrometre() {
+    fn nearest_distances_and_points_match_brute_force_within_a_micrometre() {
         let mut rng = ChaCha8Rng::seed_from_u64(11);
         let triangles = random_triangles(&mut rng, 800);
         let bvh = Bvh::build(&triangles);
         for _ in 0..500 {
             let p = random_point(&mut rng, 7.0);
-            let brute = triangles
+            let (brute, brute_point) = triangles
                 .iter()
-                .map(|t| (closest_point_on_triangle(&p, &t[0], &t[1], &t[2]) - p).norm())
-                .fold(f64::INFINITY, f64::min);
+                .map(|t| {
+                    let q = closest_point_on_triangle(&p, &t[0], &t[1], &t[2]);
+                    ((q - p).norm(), q)
+                })
+                .fold((f64::INFINITY, p), |best, c| if c.0 < best.0 { c } else { best });
             let fast = bvh.nearest_distance_m(&p, 100.0).unwrap();
             assert!((brute - fast).abs() < 1e-6, "brute {brute} m, bvh {fast} m");
             assert_eq!(bvh.nearest_distance_m(&p, brute * 0.999), None);
+            let (point, distance_m) = bvh.nearest_point(&p, 100.0).unwrap();
+            assert!((distance_m - fast).abs() < 1e-12 && ((point - p).norm() - distance_m).abs() < 1e-9);
+            assert!((point - brute_point).norm() < 1e-6, "bvh {point}, brute {brute_point}");
         }
     }
 

@@ -187,8 +187,8 @@ impl ChangeTruth {
     /// arm) stay unchanged: no comparison of the two variants could see a
     /// difference there, nor can it for a noisy point off such a covered
     /// face (the foot decides, not the noisy sample). A noisy point off an
-    /// uncovered face of a changed part within `max_m` counts as changed; points farther than `max_m` from every surface
-    /// (floaters) do not.
+    /// uncovered face of a changed part within `max_m` counts as changed;
+    /// points farther than `max_m` from every surface (floaters) do not.
     pub fn label_variant_points(
         &self,
         variant: Variant,
