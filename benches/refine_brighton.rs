@@ -124,6 +124,21 @@ fn main() -> Result<(), Box<dyn Error>> {
                     100.0 * over_near,
                     beside.len()
                 );
+                // The same by track length: a two-view point has no third view to check its match.
+                for (label, keep) in [("seen twice", 2..3), ("seen 3+ times", 3..usize::MAX)] {
+                    let picked: Vec<Point3<f64>> = moved
+                        .iter()
+                        .zip(&refinement.views_per_point)
+                        .filter(|(p, v)| keep.contains(*v) && over_model(p))
+                        .map(|(p, _)| *p)
+                        .collect();
+                    let (median, p90, near) = summary(distances(&picked));
+                    footprint_line += &format!(
+                        "\n    {label}: {} points, median {median:.2} m, p90 {p90:.2} m, {:.0} % within 0.5 m",
+                        picked.len(),
+                        100.0 * near
+                    );
+                }
                 let centroid = utm.iter().map(|p| p.coords).sum::<nalgebra::Vector3<f64>>() / utm.len() as f64;
                 let offset_m = (icp.reference_from_current * Point3::from(centroid) - Point3::from(centroid)).norm();
                 let degrees = icp.reference_from_current.isometry.rotation.angle().to_degrees();

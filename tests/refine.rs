@@ -105,6 +105,13 @@ fn degraded_navigation_is_refined_onto_the_images_and_the_dataset_keeps_its_prio
     assert!(report["reprojection_after"]["median_px"].as_f64().unwrap() < 0.5);
     let sparse = twinspect::cloud::ply::read(&dir.path().join("sparse.ply")).unwrap();
     assert_eq!(sparse.len(), refinement.points.len());
+    // Each point carries the frames that see it: two at least, and the
+    // tracks of a 20-frame orbit run longer than that.
+    let views = &sparse.scalars.iter().find(|s| s.name == "views").expect("a views field").values;
+    assert!(views.iter().all(|&v| v >= 2.0), "a point seen once");
+    assert!(views.iter().any(|&v| v >= 3.0), "no point seen thrice");
+    let written: Vec<f64> = refinement.views_per_point.iter().map(|&v| v as f64).collect();
+    assert_eq!(views, &written);
 
     // A second run starts from the prior again, not from its own output.
     let again = refine::refine(dir.path(), &options, &twinspect::reconstruct::Silent).unwrap();

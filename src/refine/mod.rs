@@ -220,6 +220,10 @@ pub struct Refinement {
     pub points: Vec<Point3<f64>>,
     /// Colour of each point (from its first observation).
     pub colors: Vec<[u8; 3]>,
+    /// Frames that observe each point once the adjustment is done (2 or
+    /// more): a two-view point has no third view to check its match, so a
+    /// wrong match along the epipolar line lands at any depth.
+    pub views_per_point: Vec<usize>,
     /// All observations, before and after.
     pub before: ErrorStats,
     /// After the adjustment.
@@ -520,6 +524,7 @@ pub fn refine(dir: &Path, options: &RefineOptions, progress: &dyn Progress) -> R
         candidate_pairs: candidates.len(),
         points: adjusted.points,
         colors: adjusted.colors,
+        views_per_point: adjusted.views_per_point,
         before: ErrorStats::of(&adjusted.before_per_frame.concat()),
         after: ErrorStats::of(&adjusted.after_per_frame.concat()),
         iterations: adjusted.iterations,
@@ -602,6 +607,7 @@ struct Adjusted {
     intrinsics: Correction,
     points: Vec<Point3<f64>>,
     colors: Vec<[u8; 3]>,
+    views_per_point: Vec<usize>,
     before_per_frame: Vec<Vec<f64>>,
     after_per_frame: Vec<Vec<f64>>,
     iterations: usize,
@@ -681,7 +687,11 @@ fn adjust_rounds(
         }
     }
     let after_per_frame = errors_per_frame(&poses, &points, &intrinsics, &observations);
-    Adjusted { poses, intrinsics, points, colors, before_per_frame, after_per_frame, iterations }
+    let mut views_per_point = vec![0; points.len()];
+    for o in &observations {
+        views_per_point[o.point] += 1;
+    }
+    Adjusted { poses, intrinsics, points, colors, views_per_point, before_per_frame, after_per_frame, iterations }
 }
 
 /// Points observed at least twice, renumbered, with their observations.

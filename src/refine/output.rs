@@ -2,7 +2,8 @@
 //! (rejected frames left out, everything else as the prior had it),
 //! `transforms.prior.json` (the telemetry, kept unchanged), `refine.json`
 //! (per-frame corrections, reprojection errors, pairs, rejections) and
-//! `sparse.ply` (the adjusted points, coloured).
+//! `sparse.ply` (the adjusted points, coloured, with the frames that see
+//! each, `views`).
 //!
 //! Every file is written atomically, the prior first, so an interrupted
 //! write leaves either the old dataset or a readable prior beside it; a
@@ -18,7 +19,7 @@ use super::{
     ErrorStats, PRIOR_NAME, PairResult, RefineError, RefineTimes, Refinement, StartFrom, StartSummary,
     bundle::PriorSigma,
 };
-use crate::cloud::{PointCloud, ply};
+use crate::cloud::{PointCloud, ScalarField, ScalarType, ply};
 use crate::reconstruct::input::{intrinsics_of, opengl_camera_to_world};
 
 /// Files the refinement writes; never copied from the source dataset.
@@ -77,9 +78,11 @@ pub fn write(refinement: &Refinement, out: Option<&Path>) -> Result<Written, Ref
         object["written"] = intrinsics_written(&transforms);
         object["distortion_refit_max_px"] = serde_json::json!(fit_error_px);
     }
-    let cloud = PointCloud::new(refinement.points.clone())
+    let mut cloud = PointCloud::new(refinement.points.clone())
         .with_colors(refinement.colors.clone())
         .map_err(|e| RefineError::File { path: dir.join("sparse.ply"), message: e.to_string() })?;
+    let views: Vec<f64> = refinement.views_per_point.iter().map(|&v| v as f64).collect();
+    cloud.scalars = vec![ScalarField::with_type("views", views, ScalarType::Int)];
     let ply_bytes = ply::to_bytes(&cloud, ply::PositionPrecision::Auto, ply::Encoding::BinaryLittleEndian);
     // The prior first: once transforms.json changes, the telemetry is safe beside it.
     crate::fs_atomic::write(&dir.join(PRIOR_NAME), prior_text.as_bytes())?;
