@@ -61,7 +61,14 @@ impl Default for MvsParams {
             window_radius: 2,
             min_score: 0.4,
             min_texture: 0.01,
-            min_angle_deg: 4.0,
+            // Not 4°: a depth's error per pixel of disparity is z²/(f·B), and
+            // a pair 7–8° apart (the chair's four nadir cap views, 0.45 m
+            // apart at 3.3 m) puts it at seven pixel footprints. Those views,
+            // paired only among themselves, agreed on a second cushion 2–3 cm
+            // above the first and the demo reported it as a false defect;
+            // at 10° they are left out and the benchmark's accuracy is level
+            // or better (0.538/0.304/0.326 % → 0.536/0.300/0.320 %).
+            min_angle_deg: 10.0,
             max_angle_deg: 40.0,
         }
     }

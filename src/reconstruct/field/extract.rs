@@ -94,7 +94,10 @@ pub fn depth_maps(field: &Field, views: &[View], volume: &Aabb, progress: &dyn P
     progress.stage("depth", views.len());
     let near_m = 2.0 * field.grid.lattice.voxel_m();
     let centre = volume.centre();
-    let neighbour_params = MvsParams { neighbours: 4, ..MvsParams::default() };
+    // The field's depths do not come from the pairs, so the sweep's least
+    // pair angle (against short-baseline stereo) does not apply; 4° is what
+    // the field's figures were measured with.
+    let neighbour_params = MvsParams { neighbours: 4, min_angle_deg: 4.0, ..MvsParams::default() };
     let mut maps = Vec::with_capacity(views.len());
     for (r, view) in views.iter().enumerate() {
         if progress.cancelled() {
