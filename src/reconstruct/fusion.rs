@@ -108,53 +108,49 @@ fn fused_point(
     Some((fused, normal))
 }
 
-/// The maps with only the depths that neighbour views agree on (0 elsewhere).
-pub fn consistent_maps(views: &[View], maps: &[DepthMap], params: &FusionParams) -> Vec<DepthMap> {
-    (0..views.len())
-        .into_par_iter()
-        .map(|r| {
-            let map = &maps[r];
-            let mut kept = DepthMap { depth_m: vec![0.0; map.depth_m.len()], ..map.clone() };
-            for y in 1..map.height.saturating_sub(1) {
-                for x in 1..map.width.saturating_sub(1) {
-                    if fused_point(views, maps, r, x, y, params).is_some() {
-                        kept.depth_m[y * map.width + x] = map.depth_m[y * map.width + x];
-                    }
-                }
-            }
-            kept
-        })
-        .collect()
-}
-
 /// The fused cloud of `maps` (one per view, in view order).
 pub fn fuse(views: &[View], maps: &[DepthMap], params: &FusionParams) -> Result<PointCloud, CloudError> {
-    let per_view: Vec<FusedPoints> = (0..views.len())
+    fuse_confirming(views, maps, params).map(|(cloud, _)| cloud)
+}
+
+/// The fused cloud of `maps`, and the maps with only the depths that made
+/// it: per view, the depths that neighbours agreed on (0 elsewhere).
+pub fn fuse_confirming(
+    views: &[View],
+    maps: &[DepthMap],
+    params: &FusionParams,
+) -> Result<(PointCloud, Vec<DepthMap>), CloudError> {
+    let per_view: Vec<(FusedPoints, DepthMap)> = (0..views.len())
         .into_par_iter()
         .map(|r| {
             let (view, map) = (&views[r], &maps[r]);
+            let mut kept = DepthMap { depth_m: vec![0.0; map.depth_m.len()], ..map.clone() };
             let (mut positions, mut normals, mut colors) = (Vec::new(), Vec::new(), Vec::new());
             for y in 1..map.height.saturating_sub(1) {
                 for x in 1..map.width.saturating_sub(1) {
                     let Some((point, normal)) = fused_point(views, maps, r, x, y, params) else { continue };
+                    kept.depth_m[y * map.width + x] = map.depth_m[y * map.width + x];
                     positions.push(point);
                     normals.push(normal);
                     colors.push(view.rgb[y * map.width + x]);
                 }
             }
-            (positions, normals, colors)
+            ((positions, normals, colors), kept)
         })
         .collect();
     let (mut positions, mut normals, mut colors) = (Vec::new(), Vec::new(), Vec::new());
-    for (p, n, c) in per_view {
+    let mut confirmed = Vec::with_capacity(per_view.len());
+    for ((p, n, c), kept) in per_view {
         positions.extend(p);
         normals.extend(n);
         colors.extend(c);
+        confirmed.push(kept);
     }
     let cloud = PointCloud::new(positions).with_normals(normals)?.with_colors(colors)?;
-    if params.voxel_m > 0.0 && !cloud.positions.is_empty() {
-        voxel::downsample(&cloud, params.voxel_m)
+    let cloud = if params.voxel_m > 0.0 && !cloud.positions.is_empty() {
+        voxel::downsample(&cloud, params.voxel_m)?
     } else {
-        Ok(cloud)
-    }
+        cloud
+    };
+    Ok((cloud, confirmed))
 }

@@ -127,10 +127,9 @@ fn stereo_prior(
     if progress.cancelled() {
         return Err(ReconstructError::Cancelled);
     }
-    let depths = super::fusion::consistent_maps(views, &maps, &super::fusion::FusionParams::default());
+    let stereo = super::stereo_cloud(views, &maps, bounds)?;
     // Fewer than ten stereo points: nothing to seed, only what the depths carve.
-    let surface = super::stereo_cloud(views, &maps, bounds)?.unwrap_or_default();
-    Ok(prior::Prior { depths, surface })
+    Ok(prior::Prior { depths: stereo.confirmed, surface: stereo.cloud.unwrap_or_default() })
 }
 
 /// Reconstructs the capture in `dir` with the `field` backend (or `hybrid`,
