@@ -5,8 +5,8 @@
 //! diagonal (accuracy and completeness) and the F-score at 1 % of it.
 //!
 //! `cargo bench --bench reconstruct [-- --backend mvs|field|hybrid|both|all --views N --width W --height H
-//! --scenes tower,dog,chair] [--neighbours N --planes N --best-of N]` (the last three override the
-//! standard preset's plane sweep) [--points N --iterations A,B,C | --stages F:N,F:N,…]` (the
+//! --scenes tower,dog,chair] [--neighbours N --planes N --best-of N --ground-planes N]` (the last four
+//! override the standard preset's plane sweep; `--ground-planes 0` sweeps fronto-parallel planes only) [--points N --iterations A,B,C | --stages F:N,F:N,…]` (the
 //! field's final lattice and its stages' steps, or the stages themselves). The field's PSNR is on the held-out tenth of the views.
 //!
 //! Figures are wall-clock on this machine, printed, not asserted; peak
@@ -77,6 +77,9 @@ fn main() -> Result<(), Box<dyn Error>> {
         }
         if let Some(n) = argument("--best-of") {
             options.mvs.best_of = n.parse()?;
+        }
+        if let Some(n) = argument("--ground-planes") {
+            options.mvs.ground_planes = n.parse()?;
         }
         let (result, psnr): (Reconstruction, Option<f64>) = if backend != "mvs" {
             let mut params = if backend == "hybrid" {

@@ -51,7 +51,8 @@ fn multi_view_stereo_of_the_tower_lies_on_the_truth_mesh_and_covers_what_the_cam
     );
     assert!(result.cloud.normals.is_some() && result.cloud.colors.is_some());
     // At 240 × 180 px the lattice's members are 1–3 px wide; these bounds
-    // sit under what this capture gives (accuracy 0.50 %, F 0.92), and the
+    // sit under what this capture gives (accuracy 0.39 %, F 0.92; 0.55 %
+    // without the ground-parallel planes), and the
     // issue's targets are measured by benches/reconstruct.rs at 320 × 240.
     assert!(score.accuracy_mean_m <= 0.007 * diagonal_m, "{score:?}");
     assert!(score.f_score >= 0.88, "{score:?}");
@@ -70,6 +71,29 @@ fn multi_view_stereo_of_the_tower_lies_on_the_truth_mesh_and_covers_what_the_cam
     assert!(footprint < to_centre_m_px && footprint > 0.5 * to_centre_m_px, "{footprint} against {to_centre_m_px}");
     // The cloud records what it resolves: one matching window at that footprint.
     assert_eq!(result.cloud.resolution_m, Some(options.mvs.window_px() as f64 * footprint));
+}
+
+#[test]
+fn planes_parallel_to_the_ground_bring_the_towers_cloud_closer_to_the_truth_than_fronto_parallel_planes_alone() {
+    let scene = Scene::builtin("tower", Variant::Reference).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let truth = capture(&scene, 36, 240, 180, dir.path());
+    let bounds = structure_bounds(&scene);
+    let diagonal_m = bounds.diagonal_m();
+    let accuracy_percent = |ground_planes: usize| {
+        let mut options = ReconstructOptions::new(Preset::Standard, BoundsSource::Given(bounds));
+        options.mvs.ground_planes = ground_planes;
+        let result = reconstruct::reconstruct_mvs(dir.path(), &options, &reconstruct::Silent).unwrap();
+        let score = evaluate::score(&result.cloud.positions, &truth, 0.01 * diagonal_m).unwrap();
+        (100.0 * score.accuracy_mean_m / diagonal_m, score.f_score)
+    };
+    let (with_ground, f_with) = accuracy_percent(48);
+    let (fronto_only, f_without) = accuracy_percent(0);
+    println!(
+        "tower accuracy {with_ground:.3} % (F {f_with:.3}) with ground planes, {fronto_only:.3} % (F {f_without:.3}) without"
+    );
+    assert!(with_ground < 0.9 * fronto_only, "{with_ground:.3} % against {fronto_only:.3} %");
+    assert!(f_with >= f_without - 0.01, "F {f_with:.3} against {f_without:.3}");
 }
 
 #[test]

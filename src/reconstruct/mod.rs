@@ -32,11 +32,12 @@ use mvs::MvsParams;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Preset {
-    /// Images at most 320 px, 96 depth planes.
+    /// Images at most 320 px, 96 fronto-parallel depth planes.
     Fast,
-    /// Images at most 640 px, 96 depth planes.
+    /// Images at most 640 px, 96 fronto-parallel and 48 ground-parallel planes.
     Standard,
-    /// Images at most 1024 px, 160 depth planes, more neighbours.
+    /// Images at most 1024 px, 160 fronto-parallel and 48 ground-parallel
+    /// planes, more neighbours.
     High,
 }
 
@@ -58,7 +59,16 @@ impl Preset {
             // out 5.4 cm deep at its centre (8.5 cm with 96) and σ̂ 12.8 mm
             // (9.4 mm), so the dent was lost in the noise. The depth maps cost
             // 1.6× as much (tower: 38 → 61 s a flight on 2 cores).
-            Preset::Fast => MvsParams { depth_planes: 96, window_radius: 2, ..base },
+            // No ground-parallel planes: at 13 mm pixel footprints the
+            // fronto-parallel window's shear on a seat seen from 45° stays
+            // under the comparison's threshold, and in the demo (2026-12-24)
+            // they cost a quarter more reconstruction time, left the chair's
+            // recall where it was (0.888 against 0.886) and found more of the
+            // tower's dented panel: 1 090 of its points lie where the dent is
+            // shallower than the truth's least change (1 % of the diagonal,
+            // 10.9 cm; their deviations' median 5–7 cm), so the point
+            // precision fell to 0.940 (0.967 without).
+            Preset::Fast => MvsParams { depth_planes: 96, window_radius: 2, ground_planes: 0, ..base },
             Preset::Standard => base,
             Preset::High => MvsParams { depth_planes: 160, neighbours: 6, best_of: 3, ..base },
         }

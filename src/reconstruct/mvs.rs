@@ -2,16 +2,21 @@
 //! cross-correlation against a few neighbour views.
 //!
 //! For each reference view, fronto-parallel planes are swept through the
-//! scene volume, evenly in inverse depth. At each plane every neighbour is
-//! warped into the reference view by the plane's homography
-//! (`x_n ~ K_n R K_r⁻¹ x + K_n t / z`), and its NCC with the reference over
+//! scene volume, evenly in inverse depth, and in views that look down also
+//! planes parallel to the ground through the volume's height (a seat, a
+//! platform or a roof seen at 45° is a sheared patch to a fronto-parallel
+//! window, and one of these planes lies on it). At each plane every
+//! neighbour is warped into the reference view by the plane's homography
+//! (`x_n ~ (K_n R K_r⁻¹ + K_n t mᵀ) x`, where `m · x` is the plane's inverse
+//! depth at pixel `x`: `m = (0, 0, 1/z)` for a fronto-parallel plane at
+//! depth z), and its NCC with the reference over
 //! a small window is taken from box sums (so the window size costs
 //! nothing). A pixel's score at a plane is the mean of its best
 //! `best_of` neighbours — a part hidden in one neighbour does not veto a
 //! depth the others agree on. The best plane is refined to sub-plane depth
 //! by a parabola through its score and its two neighbours' (in inverse
-//! depth), and kept when the score and the reference's own texture are
-//! high enough to mean anything.
+//! depth, or in height), and kept when the score and the reference's own
+//! texture are high enough to mean anything.
 //!
 //! Views run in parallel (rayon), each one single-threaded: a capture has
 //! many more views than the machine has cores.
@@ -43,6 +48,10 @@ pub struct MvsParams {
     pub min_angle_deg: f64,
     /// …and at most this.
     pub max_angle_deg: f64,
+    /// Planes parallel to the ground (world z up) also swept through the
+    /// volume's height in views that look down by at least
+    /// [`GROUND_SWEEP_MIN_PITCH_DEG`]; 0 = none.
+    pub ground_planes: usize,
 }
 
 impl MvsParams {
@@ -70,6 +79,7 @@ impl Default for MvsParams {
             // or better (0.538/0.304/0.326 % → 0.536/0.300/0.320 %).
             min_angle_deg: 10.0,
             max_angle_deg: 40.0,
+            ground_planes: 48,
         }
     }
 }
@@ -207,8 +217,8 @@ pub fn depth_map(views: &[View], r: usize, bounds: &Bounds, params: &MvsParams) 
     let std_i: Vec<f32> = sum_ii.iter().zip(&mean_i).map(|(s, m)| (s / window - m * m).max(0.0).sqrt()).collect();
 
     let planes = params.depth_planes.max(3);
-    let inverse = |k: f64| 1.0 / near + (1.0 / far - 1.0 / near) * k / (planes - 1) as f64;
     let k_r_inv = reference.camera.matrix().try_inverse().unwrap_or_else(Matrix3::identity);
+    let families = sweep_families(reference, bounds, (near, far), planes, params.ground_planes, &k_r_inv);
     // Per neighbour: A = K_n R K_r⁻¹ and b = K_n t of the plane homography.
     let warps: Vec<(Matrix3<f64>, Vector3<f64>)> = neighbours
         .iter()
@@ -219,9 +229,13 @@ pub fn depth_map(views: &[View], r: usize, bounds: &Bounds, params: &MvsParams) 
             (k_n * n_from_r.rotation.to_rotation_matrix().matrix() * k_r_inv, k_n * n_from_r.translation.vector)
         })
         .collect();
+    // Every plane of every family, as (family, step in it).
+    let sweep: Vec<(usize, usize)> =
+        families.iter().enumerate().flat_map(|(f, family)| (0..family.planes()).map(move |k| (f, k))).collect();
+    let total_planes = sweep.len();
 
     let pixels = w * h;
-    let mut volume = vec![f32::NEG_INFINITY; planes * pixels];
+    let mut volume = vec![f32::NEG_INFINITY; total_planes * pixels];
     let mut scores = vec![vec![f32::NEG_INFINITY; pixels]; neighbours.len()];
     let (mut j, mut jj, mut ij) = (vec![0.0f32; pixels], vec![0.0f32; pixels], vec![0.0f32; pixels]);
     let mut inside = vec![false; pixels];
@@ -229,20 +243,29 @@ pub fn depth_map(views: &[View], r: usize, bounds: &Bounds, params: &MvsParams) 
     // A window is whole in the neighbour when its warped centre is this far
     // inside (neighbours see the surface at a similar scale, at most ~2×).
     let margin = params.window_px() as f32;
-    for k in 0..planes {
-        let inverse_depth = inverse(k as f64);
+    for k in 0..total_planes {
+        let (family, step_k) = (&families[sweep[k].0], sweep[k].1);
+        // The plane's inverse depth at pixel x is m · x: the homography is
+        // H = A + b mᵀ (for a fronto-parallel plane, m = (0, 0, 1/z)).
+        let m = family.plane(step_k as f64);
         for (slot, (&n, (a, b))) in neighbours.iter().zip(&warps).enumerate() {
             let neighbour = &views[n];
             let (nw, nh) = (neighbour.camera.width_px as usize, neighbour.camera.height_px as usize);
-            let offset = b * inverse_depth;
+            let homography = a + b * m.transpose();
+            let step = homography.column(0).into_owned();
             for y in 0..h {
-                let row_start = a * Vector3::new(x0 as f64 + 0.5, (y0 + y) as f64 + 0.5, 1.0) + offset;
-                let step = a.column(0).into_owned();
+                let pixel = Vector3::new(x0 as f64 + 0.5, (y0 + y) as f64 + 0.5, 1.0);
+                let row_start = homography * pixel;
+                let row_inverse_depth = m.dot(&pixel);
                 for x in 0..w {
                     let q = row_start + step * x as f64;
                     let index = y * w + x;
-                    let (sx, sy) =
-                        if q.z > 1e-9 { ((q.x / q.z - 0.5) as f32, (q.y / q.z - 0.5) as f32) } else { (-1e9, -1e9) };
+                    // In front of the reference (m · x > 0) and of the neighbour.
+                    let (sx, sy) = if q.z > 1e-9 && row_inverse_depth + m.x * x as f64 > 0.0 {
+                        ((q.x / q.z - 0.5) as f32, (q.y / q.z - 0.5) as f32)
+                    } else {
+                        (-1e9, -1e9)
+                    };
                     inside[index] = sx >= margin
                         && sy >= margin
                         && sx <= nw as f32 - 1.0 - margin
@@ -290,14 +313,17 @@ pub fn depth_map(views: &[View], r: usize, bounds: &Bounds, params: &MvsParams) 
 
     for index in 0..pixels {
         let (mut best_k, mut best) = (0, f32::NEG_INFINITY);
-        for k in 0..planes {
+        for k in 0..total_planes {
             let v = volume[k * pixels + index];
             if v > best {
                 best = v;
                 best_k = k;
             }
         }
-        if best < params.min_score || best_k == 0 || best_k == planes - 1 {
+        // A best plane at the end of its family's range is where the
+        // surface left the range, not where it is.
+        let (family, step_k) = (&families[sweep[best_k].0], sweep[best_k].1);
+        if best < params.min_score || step_k == 0 || step_k + 1 == family.planes() {
             continue;
         }
         let (before, after) = (volume[(best_k - 1) * pixels + index], volume[(best_k + 1) * pixels + index]);
@@ -307,9 +333,13 @@ pub fn depth_map(views: &[View], r: usize, bounds: &Bounds, params: &MvsParams) 
         } else {
             0.0
         };
-        let inverse_depth = inverse(best_k as f64 + f64::from(shift));
-        let depth = 1.0 / inverse_depth;
         let (x, y) = (x0 + index % w, y0 + index / w);
+        let pixel = Vector3::new(x as f64 + 0.5, y as f64 + 0.5, 1.0);
+        let inverse_depth = family.plane(step_k as f64 + f64::from(shift)).dot(&pixel);
+        if inverse_depth <= 0.0 {
+            continue;
+        }
+        let depth = 1.0 / inverse_depth;
         let world = reference.camera_from_world.inverse()
             * Point3::from(reference.camera.ray(x as f64 + 0.5, y as f64 + 0.5) * depth);
         if bounds.contains(&world) {
@@ -318,6 +348,82 @@ pub fn depth_map(views: &[View], r: usize, bounds: &Bounds, params: &MvsParams) 
         }
     }
     depth_map
+}
+
+/// Views that look down by less than this (the horizontal rings) sweep no
+/// ground-parallel planes: seen from the side, a horizontal plane is hit at
+/// a grazing angle and what such a view sees of the ground's surfaces, the
+/// fronto-parallel sweep finds.
+pub const GROUND_SWEEP_MIN_PITCH_DEG: f64 = 20.0;
+
+/// One family of sweep planes in a reference view: plane `t` (0 to
+/// `planes − 1`, fractional between planes) has inverse depth `m(t) · x`
+/// at pixel `x = (u, v, 1)`.
+enum SweepFamily {
+    /// Planes facing the camera, evenly in inverse depth from `near` to `far`.
+    FrontoParallel { inverse_near: f64, inverse_far: f64, planes: usize },
+    /// Planes parallel to the ground (world z = const), evenly in height:
+    /// `normal` is the world's up in the camera frame, premultiplied by K⁻ᵀ.
+    Ground { normal: Vector3<f64>, camera_z_m: f64, bottom_m: f64, top_m: f64, planes: usize },
+}
+
+impl SweepFamily {
+    /// How many planes.
+    fn planes(&self) -> usize {
+        match *self {
+            SweepFamily::FrontoParallel { planes, .. } | SweepFamily::Ground { planes, .. } => planes,
+        }
+    }
+
+    /// The plane's `m(t)`.
+    fn plane(&self, t: f64) -> Vector3<f64> {
+        match *self {
+            SweepFamily::FrontoParallel { inverse_near, inverse_far, planes } => {
+                Vector3::new(0.0, 0.0, inverse_near + (inverse_far - inverse_near) * t / (planes - 1) as f64)
+            }
+            SweepFamily::Ground { normal, camera_z_m, bottom_m, top_m, planes } => {
+                // World height h: the camera-frame plane is upᵀ X = h − C_z.
+                let height_m = bottom_m + (top_m - bottom_m) * t / (planes - 1) as f64;
+                normal / (height_m - camera_z_m)
+            }
+        }
+    }
+}
+
+/// The sweep families of `reference` over `bounds`: fronto-parallel planes
+/// always (`near` to `far`), and ground-parallel planes through the
+/// volume's height (`ground_planes` of them, at least 3) when the view
+/// looks down enough.
+/// Man-made structures are mostly horizontal and vertical faces; a
+/// fronto-parallel window on a seat or a roof seen at 45° matches a
+/// sheared patch, and the sweep along the surface itself does not (the
+/// multiple sweeping directions of Gallup et al., CVPR 2007).
+fn sweep_families(
+    reference: &View,
+    bounds: &Bounds,
+    (near, far): (f64, f64),
+    planes: usize,
+    ground_planes: usize,
+    k_r_inv: &Matrix3<f64>,
+) -> Vec<SweepFamily> {
+    let mut families = vec![SweepFamily::FrontoParallel { inverse_near: 1.0 / near, inverse_far: 1.0 / far, planes }];
+    let pitch_down_deg = (-reference.forward().z).clamp(-1.0, 1.0).asin().to_degrees();
+    let camera_z_m = reference.centre().z;
+    // Only planes below the camera (a tall structure's upper part, level
+    // with or above it, is seen from the side); the plane through the
+    // camera itself is degenerate.
+    let top_m = bounds.max.z.min(camera_z_m - 0.05 * (camera_z_m - bounds.min.z));
+    if ground_planes >= 3 && pitch_down_deg >= GROUND_SWEEP_MIN_PITCH_DEG && top_m > bounds.min.z {
+        let up_in_camera = reference.camera_from_world.rotation * Vector3::z();
+        families.push(SweepFamily::Ground {
+            normal: k_r_inv.transpose() * up_in_camera,
+            camera_z_m,
+            bottom_m: bounds.min.z,
+            top_m,
+            planes: ground_planes,
+        });
+    }
+    families
 }
 
 /// The image rectangle `(x0, y0, width, height)` the volume projects
@@ -362,6 +468,63 @@ pub fn depth_maps(views: &[View], bounds: &Bounds, params: &MvsParams, progress:
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn camera() -> crate::reconstruct::input::Pinhole {
+        crate::reconstruct::input::Pinhole {
+            width_px: 320,
+            height_px: 240,
+            fx_px: 240.0,
+            fy_px: 240.0,
+            cx_px: 160.0,
+            cy_px: 120.0,
+        }
+    }
+
+    fn volume() -> Bounds {
+        Bounds { min: Point3::new(-0.5, -0.5, 0.0), max: Point3::new(0.5, 0.5, 1.0) }
+    }
+
+    #[test]
+    fn a_view_looking_down_sweeps_ground_planes_whose_depths_lie_on_their_heights() {
+        let view = View::looking_at(Vector3::new(3.0, 0.0, 3.5), Vector3::new(0.0, 0.0, 0.5), camera());
+        let k_inv = view.camera.matrix().try_inverse().unwrap();
+        let families = sweep_families(&view, &volume(), (2.0, 6.0), 11, 11, &k_inv);
+        assert_eq!(families.len(), 2);
+        let world_from_camera = view.camera_from_world.inverse();
+        for (t, height_m) in [(0.0, 0.0), (5.0, 0.5), (10.0, 1.0)] {
+            let m = families[1].plane(t);
+            for (u, v) in [(10.5, 200.5), (160.5, 120.5), (300.5, 30.5)] {
+                let inverse_depth = m.dot(&Vector3::new(u, v, 1.0));
+                assert!(inverse_depth > 0.0, "pixel ({u}, {v}) looks down at the plane");
+                let world = world_from_camera * Point3::from(view.camera.ray(u, v) / inverse_depth);
+                assert!((world.z - height_m).abs() < 1e-9, "plane {t} at pixel ({u}, {v}): z {}", world.z);
+            }
+        }
+        // The fronto-parallel family runs from near to far in inverse depth.
+        let m_near = families[0].plane(0.0);
+        let m_far = families[0].plane(10.0);
+        assert!((m_near.dot(&Vector3::new(7.0, 9.0, 1.0)) - 0.5).abs() < 1e-12);
+        assert!((m_far.dot(&Vector3::new(7.0, 9.0, 1.0)) - 1.0 / 6.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_view_from_the_side_or_with_the_ground_sweep_off_sweeps_only_fronto_parallel_planes() {
+        let k_inv = camera().matrix().try_inverse().unwrap();
+        let side = View::looking_at(Vector3::new(3.0, 0.0, 0.9), Vector3::new(0.0, 0.0, 0.5), camera());
+        assert_eq!(sweep_families(&side, &volume(), (2.0, 4.0), 11, 11, &k_inv).len(), 1);
+        let above = View::looking_at(Vector3::new(3.0, 0.0, 3.5), Vector3::new(0.0, 0.0, 0.5), camera());
+        assert_eq!(sweep_families(&above, &volume(), (2.0, 6.0), 11, 0, &k_inv).len(), 1);
+    }
+
+    #[test]
+    fn a_view_looking_down_from_below_the_top_of_a_tall_volume_sweeps_ground_planes_only_below_itself() {
+        let tall = Bounds { min: Point3::new(-0.5, -0.5, 0.0), max: Point3::new(0.5, 0.5, 10.0) };
+        let view = View::looking_at(Vector3::new(3.0, 0.0, 4.0), Vector3::new(0.0, 0.0, 0.0), camera());
+        let k_inv = view.camera.matrix().try_inverse().unwrap();
+        let families = sweep_families(&view, &tall, (1.0, 8.0), 11, 11, &k_inv);
+        let SweepFamily::Ground { top_m, .. } = families[1] else { panic!("no ground planes") };
+        assert!((top_m - 3.8).abs() < 1e-9, "top {top_m}");
+    }
 
     #[test]
     fn the_box_filter_sums_each_window_with_clamped_edges() {
