@@ -26,12 +26,19 @@ fn structure_bounds(scene: &Scene) -> Aabb {
     Aabb { min, max }
 }
 
+/// The tower rendered from 36 exact poses at 240 × 180 into `dir`: the
+/// scene, its visible truth samples and its volume.
+fn small_tower_capture(dir: &Path) -> (Scene, Vec<Point3<f64>>, Aabb) {
+    let scene = Scene::builtin("tower", Variant::Reference).unwrap();
+    let truth = capture(&scene, 36, 240, 180, dir);
+    let bounds = structure_bounds(&scene);
+    (scene, truth, bounds)
+}
+
 #[test]
 fn multi_view_stereo_of_the_tower_lies_on_the_truth_mesh_and_covers_what_the_cameras_saw() {
-    let scene = Scene::builtin("tower", Variant::Reference).unwrap();
     let dir = tempfile::tempdir().unwrap();
-    let truth = capture(&scene, 36, 240, 180, dir.path());
-    let bounds = structure_bounds(&scene);
+    let (scene, truth, bounds) = small_tower_capture(dir.path());
     let options = ReconstructOptions::new(Preset::Standard, BoundsSource::Given(bounds));
     let result = reconstruct::reconstruct_mvs(dir.path(), &options, &reconstruct::Silent).unwrap();
     let diagonal_m = bounds.diagonal_m();
@@ -75,10 +82,8 @@ fn multi_view_stereo_of_the_tower_lies_on_the_truth_mesh_and_covers_what_the_cam
 
 #[test]
 fn planes_parallel_to_the_ground_bring_the_towers_cloud_closer_to_the_truth_than_fronto_parallel_planes_alone() {
-    let scene = Scene::builtin("tower", Variant::Reference).unwrap();
     let dir = tempfile::tempdir().unwrap();
-    let truth = capture(&scene, 36, 240, 180, dir.path());
-    let bounds = structure_bounds(&scene);
+    let (_, truth, bounds) = small_tower_capture(dir.path());
     let diagonal_m = bounds.diagonal_m();
     let accuracy_percent = |ground_planes: usize| {
         let mut options = ReconstructOptions::new(Preset::Standard, BoundsSource::Given(bounds));

@@ -351,9 +351,9 @@ pub fn depth_map(views: &[View], r: usize, bounds: &Bounds, params: &MvsParams) 
 }
 
 /// Views that look down by less than this (the horizontal rings) sweep no
-/// ground-parallel planes: seen from the side, a horizontal plane is hit at
-/// a grazing angle and what such a view sees of the ground's surfaces, the
-/// fronto-parallel sweep finds.
+/// ground-parallel planes: they see a horizontal surface at a grazing
+/// angle, if at all, where those planes add little and cost as much as
+/// anywhere.
 pub const GROUND_SWEEP_MIN_PITCH_DEG: f64 = 20.0;
 
 /// One family of sweep planes in a reference view: plane `t` (0 to
