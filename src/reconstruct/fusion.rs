@@ -110,7 +110,7 @@ fn fused_point(
 
 /// The fused cloud of `maps` (one per view, in view order).
 pub fn fuse(views: &[View], maps: &[DepthMap], params: &FusionParams) -> Result<PointCloud, CloudError> {
-    fuse_confirming(views, maps, params).map(|(cloud, _)| cloud)
+    fuse_views(views, maps, params, false).map(|(cloud, _)| cloud)
 }
 
 /// The fused cloud of `maps`, and the maps with only the depths that made
@@ -120,16 +120,29 @@ pub fn fuse_confirming(
     maps: &[DepthMap],
     params: &FusionParams,
 ) -> Result<(PointCloud, Vec<DepthMap>), CloudError> {
-    let per_view: Vec<(FusedPoints, DepthMap)> = (0..views.len())
+    fuse_views(views, maps, params, true)
+}
+
+/// The fused cloud, and the confirmed maps when `confirm` is set (none
+/// otherwise: they are as large as the depth maps themselves).
+fn fuse_views(
+    views: &[View],
+    maps: &[DepthMap],
+    params: &FusionParams,
+    confirm: bool,
+) -> Result<(PointCloud, Vec<DepthMap>), CloudError> {
+    let per_view: Vec<(FusedPoints, Option<DepthMap>)> = (0..views.len())
         .into_par_iter()
         .map(|r| {
             let (view, map) = (&views[r], &maps[r]);
-            let mut kept = DepthMap { depth_m: vec![0.0; map.depth_m.len()], ..map.clone() };
+            let mut kept = confirm.then(|| DepthMap { depth_m: vec![0.0; map.depth_m.len()], ..map.clone() });
             let (mut positions, mut normals, mut colors) = (Vec::new(), Vec::new(), Vec::new());
             for y in 1..map.height.saturating_sub(1) {
                 for x in 1..map.width.saturating_sub(1) {
                     let Some((point, normal)) = fused_point(views, maps, r, x, y, params) else { continue };
-                    kept.depth_m[y * map.width + x] = map.depth_m[y * map.width + x];
+                    if let Some(kept) = kept.as_mut() {
+                        kept.depth_m[y * map.width + x] = map.depth_m[y * map.width + x];
+                    }
                     positions.push(point);
                     normals.push(normal);
                     colors.push(view.rgb[y * map.width + x]);
@@ -144,7 +157,7 @@ pub fn fuse_confirming(
         positions.extend(p);
         normals.extend(n);
         colors.extend(c);
-        confirmed.push(kept);
+        confirmed.extend(kept);
     }
     let cloud = PointCloud::new(positions).with_normals(normals)?.with_colors(colors)?;
     let cloud = if params.voxel_m > 0.0 && !cloud.positions.is_empty() {

@@ -217,18 +217,26 @@ pub(crate) struct StereoCloud {
     /// The cloud: fused, thinned to 1/1500 of the volume's diagonal,
     /// outliers removed; `None` when fewer than ten points agree.
     pub cloud: Option<PointCloud>,
-    /// Per view, the depths that neighbours agreed on (0 elsewhere).
+    /// Per view, the depths that neighbours agreed on (0 elsewhere); empty
+    /// unless asked for.
     pub confirmed: Vec<mvs::DepthMap>,
 }
 
-/// The `mvs` backend's cloud of the depth maps of `views`.
+/// The `mvs` backend's cloud of the depth maps of `views`, with the
+/// confirmed depth maps when `confirm` is set (the hybrid's prior carves
+/// with them).
 pub(crate) fn stereo_cloud(
     views: &[input::View],
     maps: &[mvs::DepthMap],
     bounds: &Bounds,
+    confirm: bool,
 ) -> Result<StereoCloud, CloudError> {
     let fusion = FusionParams { voxel_m: bounds.diagonal_m() / 1500.0, ..FusionParams::default() };
-    let (fused, confirmed) = fusion::fuse_confirming(views, maps, &fusion)?;
+    let (fused, confirmed) = if confirm {
+        fusion::fuse_confirming(views, maps, &fusion)?
+    } else {
+        (fusion::fuse(views, maps, &fusion)?, Vec::new())
+    };
     let cloud = if fused.len() < 10 { None } else { Some(filter::remove_statistical_outliers(&fused, 16, 2.5)?) };
     Ok(StereoCloud { cloud, confirmed })
 }
@@ -271,7 +279,7 @@ pub fn reconstruct_mvs(
     let depth_s = started.elapsed().as_secs_f64();
     progress.stage("fusion", 1);
     let started = Instant::now();
-    let fused = stereo_cloud(&capture.views, &maps, &bounds)?.cloud.ok_or(ReconstructError::Empty(path))?;
+    let fused = stereo_cloud(&capture.views, &maps, &bounds, false)?.cloud.ok_or(ReconstructError::Empty(path))?;
     let (mut cloud, pixel_footprint_m) = thinned_to_footprint(&capture.views, fused)?;
     // A depth comes from a whole matching window: nothing narrower than one
     // window on the surface is resolved sideways (the comparison's least

@@ -127,7 +127,7 @@ fn stereo_prior(
     if progress.cancelled() {
         return Err(ReconstructError::Cancelled);
     }
-    let stereo = super::stereo_cloud(views, &maps, bounds)?;
+    let stereo = super::stereo_cloud(views, &maps, bounds, true)?;
     // Fewer than ten stereo points: nothing to seed, only what the depths carve.
     Ok(prior::Prior { depths: stereo.confirmed, surface: stereo.cloud.unwrap_or_default() })
 }
