@@ -113,19 +113,10 @@ pub fn fuse(views: &[View], maps: &[DepthMap], params: &FusionParams) -> Result<
     fuse_views(views, maps, params, false).map(|(cloud, _)| cloud)
 }
 
-/// The fused cloud of `maps`, and the maps with only the depths that made
-/// it: per view, the depths that neighbours agreed on (0 elsewhere).
-pub fn fuse_confirming(
-    views: &[View],
-    maps: &[DepthMap],
-    params: &FusionParams,
-) -> Result<(PointCloud, Vec<DepthMap>), CloudError> {
-    fuse_views(views, maps, params, true)
-}
-
-/// The fused cloud, and the confirmed maps when `confirm` is set (none
-/// otherwise: they are as large as the depth maps themselves).
-fn fuse_views(
+/// The fused cloud of `maps`, and when `confirm` is set the maps with only
+/// the depths that made it: per view, the depths that neighbours agreed on
+/// (0 elsewhere); none otherwise, as they are as large as the depth maps.
+pub fn fuse_views(
     views: &[View],
     maps: &[DepthMap],
     params: &FusionParams,

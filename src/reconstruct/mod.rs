@@ -232,11 +232,7 @@ pub(crate) fn stereo_cloud(
     confirm: bool,
 ) -> Result<StereoCloud, CloudError> {
     let fusion = FusionParams { voxel_m: bounds.diagonal_m() / 1500.0, ..FusionParams::default() };
-    let (fused, confirmed) = if confirm {
-        fusion::fuse_confirming(views, maps, &fusion)?
-    } else {
-        (fusion::fuse(views, maps, &fusion)?, Vec::new())
-    };
+    let (fused, confirmed) = fusion::fuse_views(views, maps, &fusion, confirm)?;
     let cloud = if fused.len() < 10 { None } else { Some(filter::remove_statistical_outliers(&fused, 16, 2.5)?) };
     Ok(StereoCloud { cloud, confirmed })
 }
