@@ -12,7 +12,9 @@
 //! the same capture, side by side.
 //!
 //! `cargo bench --bench refine [-- --views N --width W --height H --scenes tower,dog,chair
-//! --noise-m M --bias-m M --noise-deg D --keypoints N --neighbours N --start images,priors --fscore --worst N]`
+//! --noise-m M --bias-m M --noise-deg D --keypoints N --neighbours N --start images,priors --no-align --fscore --worst N]`
+//!
+//! `--no-align` keeps the keypoints as detected (no patch alignment of the tracks).
 
 use std::error::Error;
 use std::path::Path;
@@ -123,6 +125,9 @@ fn main() -> Result<(), Box<dyn Error>> {
     if let Some(n) = argument("--keypoints") {
         options.features.max_keypoints = n.parse()?;
     }
+    if flag("--no-align") {
+        options.align = None;
+    }
     if let Some(n) = argument("--neighbours") {
         options.matching.neighbours = n.parse()?;
     }
@@ -198,6 +203,12 @@ fn main() -> Result<(), Box<dyn Error>> {
                 row.push_str(&format!(" {exact_f:.3} / {telemetry:.3} / {refined_f:.3} |"));
             }
             println!("{row}");
+            if let Some(a) = refinement.alignment {
+                println!(
+                    "    keypoints aligned: {} (median shift {:.2} px), left as detected: {}",
+                    a.aligned, a.median_shift_px, a.kept
+                );
+            }
             if let Some(n) = argument("--worst") {
                 print_worst(&refinement, &truth_poses, &after.truth_from_estimate, n.parse()?);
             }

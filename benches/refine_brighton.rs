@@ -11,7 +11,9 @@
 //! model's footprint, since ODM reconstructed no sea.
 //!
 //! `cargo bench --bench refine_brighton [-- --max-side PX --prior-horizontal-m M
-//! --prior-vertical-m M --prior-attitude-deg D --start auto|images|priors]`
+//! --prior-vertical-m M --prior-attitude-deg D --start auto|images|priors --no-align]`
+//!
+//! `--no-align` keeps the keypoints as detected (no patch alignment of the tracks).
 
 use std::error::Error;
 use std::path::PathBuf;
@@ -86,7 +88,10 @@ fn main() -> Result<(), Box<dyn Error>> {
         let dir = tempfile::tempdir()?;
         let capture = dir.path().join("capture");
         let imported = photos::import(&data.join("images"), &capture, None)?;
-        let options = RefineOptions { prior, intrinsics: mode, max_side_px, start, ..RefineOptions::default() };
+        let mut options = RefineOptions { prior, intrinsics: mode, max_side_px, start, ..RefineOptions::default() };
+        if std::env::args().any(|a| a == "--no-align") {
+            options.align = None;
+        }
         let started = Instant::now();
         let refinement = refine::refine(&capture, &options, &twinspect::reconstruct::Silent)?;
         let refine_s = started.elapsed().as_secs_f64();
@@ -160,6 +165,12 @@ fn main() -> Result<(), Box<dyn Error>> {
         );
         if !footprint_line.is_empty() {
             println!("{footprint_line}");
+        }
+        if let Some(a) = refinement.alignment {
+            println!(
+                "  keypoints aligned: {} (median shift {:.2} px), left as detected: {}",
+                a.aligned, a.median_shift_px, a.kept
+            );
         }
         let moved: Vec<String> = refinement
             .frames

@@ -1,12 +1,15 @@
 //! `twinspect refine CAPTURE_DIR [--out DIR] [--prior-horizontal-m M
 //! --prior-vertical-m M --prior-attitude-deg D] [--intrinsics
-//! fixed|focal|full] [--start auto|images|priors] [--max-keypoints N] [--neighbours N]`: bundle
+//! fixed|focal|full] [--start auto|images|priors] [--no-keypoint-alignment] [--max-keypoints N]
+//! [--neighbours N]`: bundle
 //! adjustment of the capture's poses with the telemetry as priors.
 
 use std::path::{Path, PathBuf};
 
 use super::reconstruct::Bar;
-use crate::refine::{self, RefineOptions, StartFrom, bundle::PriorSigma, intrinsics::IntrinsicsMode, output};
+use crate::refine::{
+    self, RefineOptions, StartFrom, bundle::PriorSigma, intrinsics::IntrinsicsMode, output, photometric::AlignParams,
+};
 
 /// The adjustment's settings as `refine`, `reconstruct --refine` and `fly
 /// --refine` take them: the telemetry's uncertainty (one σ) and which
@@ -33,6 +36,10 @@ pub struct AdjustmentArgs {
     /// when --prior-attitude-deg is wider than 0.5° (a pair's relative rotation), else the priors.
     #[arg(long, value_enum, default_value_t = StartFrom::Auto)]
     start: StartFrom,
+    /// Keep the keypoints where the detector put them instead of aligning each track's image
+    /// patches onto one point before the final adjustment.
+    #[arg(long)]
+    no_keypoint_alignment: bool,
 }
 
 impl AdjustmentArgs {
@@ -46,6 +53,7 @@ impl AdjustmentArgs {
             },
             intrinsics: self.intrinsics,
             start: self.start,
+            align: (!self.no_keypoint_alignment).then(AlignParams::default),
             ..RefineOptions::default()
         }
     }

@@ -178,7 +178,9 @@ fn box_filter(input: &[f32], width: usize, height: usize, radius: usize, scratch
     }
 }
 
-fn bilinear(image: &[f32], width: usize, height: usize, x: f32, y: f32) -> Option<f32> {
+/// Bilinear sample at `(x, y)` in index coordinates (pixel centres at
+/// integers); `None` outside the image.
+pub(crate) fn bilinear(image: &[f32], width: usize, height: usize, x: f32, y: f32) -> Option<f32> {
     if !(x >= 0.0 && y >= 0.0 && x <= (width - 1) as f32 && y <= (height - 1) as f32) {
         return None;
     }

@@ -2,8 +2,10 @@
 //! between frames the prior poses say overlap, geometric verification,
 //! tracks, and a bundle adjustment that keeps the telemetry poses as
 //! priors (COLMAP's pose-prior mapper and OpenSfM's GPS-constrained
-//! adjustment do the same). The refined poses stay in the capture's
-//! georeferenced frame at true scale.
+//! adjustment do the same). Between its two rounds each track's keypoints
+//! are aligned by their image patches onto one point ([`photometric`]).
+//! The refined poses stay in the capture's georeferenced frame at true
+//! scale.
 //!
 //! [`refine`] computes; [`output::write`] writes the refined dataset
 //! (`transforms.json`, the original kept as `transforms.prior.json`,
@@ -17,6 +19,7 @@ pub mod intrinsics;
 pub mod matching;
 pub mod motion;
 pub mod output;
+pub mod photometric;
 pub mod start;
 pub mod tracks;
 
@@ -33,6 +36,7 @@ use epipolar::RansacParams;
 use features::{FeatureParams, Features};
 use intrinsics::{Correction, IntrinsicsMode};
 use matching::MatchParams;
+use photometric::{AlignParams, AlignSummary};
 use tracks::PairMatches;
 
 /// The prior dataset's name once a refinement has replaced transforms.json
@@ -62,6 +66,9 @@ pub struct RefineOptions {
     pub intrinsics: IntrinsicsMode,
     /// Where the adjustment starts from.
     pub start: StartFrom,
+    /// Patch alignment of each track's keypoints before the second
+    /// adjustment (`None`: the keypoints as detected).
+    pub align: Option<AlignParams>,
 }
 
 /// Where the bundle adjustment starts.
@@ -106,6 +113,7 @@ impl Default for RefineOptions {
             max_side_px: 2000,
             intrinsics: IntrinsicsMode::Fixed,
             start: StartFrom::Auto,
+            align: Some(AlignParams::default()),
         }
     }
 }
@@ -199,7 +207,7 @@ pub struct RefineTimes {
     pub features_s: f64,
     /// Matching and verification.
     pub matching_s: f64,
-    /// Tracks, triangulation and the bundle adjustment.
+    /// Tracks, triangulation, keypoint alignment and the bundle adjustment.
     pub adjustment_s: f64,
 }
 
@@ -242,6 +250,8 @@ pub struct Refinement {
     pub start_from: StartFrom,
     /// How the start from the images went (`None` when started from the priors).
     pub start: Option<StartSummary>,
+    /// How the keypoints were aligned (`None` when they were not).
+    pub alignment: Option<AlignSummary>,
 }
 
 /// What the start from the pairs' motions used.
@@ -450,7 +460,9 @@ pub fn refine(dir: &Path, options: &RefineOptions, progress: &dyn Progress) -> R
             (m.len() >= options.min_pair_inliers).then_some(((i, j), m))
         })
         .collect();
-    let triangulated = triangulate_all(&observed_tracks(&guided, &rays, &features), &consistent);
+    let mut triangulated = triangulate_all(&observed_tracks(&guided, &rays, &features), &consistent);
+    let alignment =
+        options.align.map(|params| photometric::align_tracks(&mut triangulated, views, &consistent, &params));
     let mut adjusted = adjust_rounds(views, &priors, &sigma, &consistent, first.intrinsics, triangulated, options);
     adjusted.before_per_frame = first.before_per_frame;
     adjusted.iterations += first.iterations;
@@ -534,6 +546,7 @@ pub fn refine(dir: &Path, options: &RefineOptions, progress: &dyn Progress) -> R
         times,
         start_from,
         start: start_summary,
+        alignment,
     })
 }
 

@@ -16,7 +16,7 @@ use serde_json::Value;
 
 use super::intrinsics::{Correction, IntrinsicsMode, corrected_opencv};
 use super::{
-    ErrorStats, PRIOR_NAME, PairResult, RefineError, RefineTimes, Refinement, StartFrom, StartSummary,
+    AlignSummary, ErrorStats, PRIOR_NAME, PairResult, RefineError, RefineTimes, Refinement, StartFrom, StartSummary,
     bundle::PriorSigma,
 };
 use crate::cloud::{PointCloud, ScalarField, ScalarType, ply};
@@ -234,6 +234,8 @@ struct Report<'a> {
     /// `images` or `priors`, and what the start from the images used.
     start_from: StartFrom,
     start: Option<StartSummary>,
+    /// How many keypoints the patch alignment moved (absent when off).
+    keypoint_alignment: Option<AlignSummary>,
     times: RefineTimes,
     frames: Vec<FrameJson<'a>>,
     rejected: Vec<RejectedJson<'a>>,
@@ -329,6 +331,7 @@ impl<'a> Report<'a> {
             intrinsics: IntrinsicsJson { mode: r.intrinsics_mode, correction: r.intrinsics },
             start_from: r.start_from,
             start: r.start,
+            keypoint_alignment: r.alignment,
             times: r.times,
             frames,
             rejected,
