@@ -103,6 +103,11 @@ fn degraded_navigation_is_refined_onto_the_images_and_the_dataset_keeps_its_prio
         serde_json::from_str(&std::fs::read_to_string(dir.path().join("refine.json")).unwrap()).unwrap();
     assert_eq!(report["frames"].as_array().unwrap().len(), truth.len());
     assert!(report["reprojection_after"]["median_px"].as_f64().unwrap() < 0.5);
+    // The keypoint alignment ran (on by default) and the report says how many it moved.
+    let alignment = refinement.alignment.expect("the keypoints were aligned");
+    assert!(alignment.aligned > 0 && alignment.kept > 0, "{alignment:?}");
+    assert_eq!(report["keypoint_alignment"]["aligned"].as_u64(), Some(alignment.aligned as u64));
+    assert_eq!(report["keypoint_alignment"]["kept"].as_u64(), Some(alignment.kept as u64));
     let sparse = twinspect::cloud::ply::read(&dir.path().join("sparse.ply")).unwrap();
     assert_eq!(sparse.len(), refinement.points.len());
     // Each point carries the frames that see it: two at least, and the
@@ -185,6 +190,18 @@ fn the_refine_command_writes_a_refined_copy_and_leaves_the_capture_untouched() {
     );
     assert_eq!(std::fs::read_to_string(capture.join("transforms.json")).unwrap(), original);
     assert!(!capture.join("transforms.prior.json").exists());
+    let aligned: Value = serde_json::from_str(&std::fs::read_to_string(out.join("refine.json")).unwrap()).unwrap();
+    assert!(aligned["keypoint_alignment"]["aligned"].as_u64().unwrap() > 0, "{}", aligned["keypoint_alignment"]);
+
+    // --no-keypoint-alignment leaves the keypoints as detected, and says so.
+    let as_detected = dir.path().join("as-detected");
+    let output = twinspect(
+        &[&["refine", arg(&capture), "--out", arg(&as_detected), "--no-keypoint-alignment"][..], &priors].concat(),
+    );
+    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    let report: Value =
+        serde_json::from_str(&std::fs::read_to_string(as_detected.join("refine.json")).unwrap()).unwrap();
+    assert!(report["keypoint_alignment"].is_null(), "{}", report["keypoint_alignment"]);
 
     // A folder with no transforms.json: a clear error naming it, nothing written.
     let empty = dir.path().join("empty");
