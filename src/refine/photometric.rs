@@ -2,11 +2,10 @@
 //! patches: each track's observations are aligned to the patch around its
 //! reference observation (the view whose direction to the point is
 //! nearest the track's mean, so the least change of viewpoint to every
-//! other) by inverse
-//! compositional Lucas–Kanade over an affine warp (Baker & Matthews,
-//! "Lucas-Kanade 20 Years On"), with both patches normalised to zero mean
-//! and unit variance so exposure and gain differences between frames do
-//! not bias it.
+//! other) by inverse compositional Lucas–Kanade over an affine warp
+//! (Baker & Matthews, "Lucas-Kanade 20 Years On"), with both patches
+//! normalised to zero mean and unit variance so exposure and gain
+//! differences between frames do not bias it.
 //!
 //! Why: FAST corners are detected in each frame on its own, and on texture
 //! that is not a true corner (noise, blobs) where the corner lands depends
@@ -63,9 +62,9 @@ pub struct AlignSummary {
 }
 
 /// Aligns every track's observations to its reference patch, in place.
-/// `camera_from_world` and `points` (one per track) choose the reference
-/// and the starting warp; they must be consistent poses (after a first
-/// adjustment), the keypoints themselves are what is refined.
+/// `camera_from_world` and each track's point choose the reference and
+/// the starting warp, so they must be consistent (after a first
+/// adjustment); the keypoints themselves are what is refined.
 pub fn align_tracks(
     tracks: &mut [(Vec<Observation>, Point3<f64>)],
     views: &[View],
@@ -95,12 +94,15 @@ fn align_track(
     params: &AlignParams,
 ) -> Vec<Option<f64>> {
     let depth = |o: &Observation| (camera_from_world[o.frame] * point).z;
-    let direction =
-        |o: &Observation| (camera_from_world[o.frame].inverse().translation.vector - point.coords).normalize();
-    let mean: Vector3<f64> = observations.iter().map(direction).sum();
+    // Each view's direction to the point, once.
+    let directions: Vec<Vector3<f64>> = observations
+        .iter()
+        .map(|o| (camera_from_world[o.frame].inverse().translation.vector - point.coords).normalize())
+        .collect();
+    let mean: Vector3<f64> = directions.iter().sum();
     let Some(reference) = (0..observations.len())
         .filter(|&k| depth(&observations[k]) > 0.0)
-        .max_by(|&a, &b| direction(&observations[a]).dot(&mean).total_cmp(&direction(&observations[b]).dot(&mean)))
+        .max_by(|&a, &b| directions[a].dot(&mean).total_cmp(&directions[b].dot(&mean)))
     else {
         return vec![None; observations.len()];
     };
