@@ -12,9 +12,11 @@
 //! the same capture, side by side.
 //!
 //! `cargo bench --bench refine [-- --views N --width W --height H --scenes tower,dog,chair
-//! --noise-m M --bias-m M --noise-deg D --keypoints N --neighbours N --start images,priors --no-align --fscore --worst N]`
+//! --noise-m M --bias-m M --noise-deg D --keypoints N --neighbours N --start images,priors --no-align --split-px PX --no-split --fscore --worst N]`
 //!
-//! `--no-align` keeps the keypoints as detected (no patch alignment of the tracks).
+//! `--no-align` keeps the keypoints as detected (no patch alignment of the tracks);
+//! `--split-px` sets how far (pixels) a track's observations may miss one point
+//! before it is split, `--no-split` keeps the tracks as the matches chain them.
 
 use std::error::Error;
 use std::path::Path;
@@ -127,6 +129,12 @@ fn main() -> Result<(), Box<dyn Error>> {
     }
     if flag("--no-align") {
         options.align = None;
+    }
+    if let Some(px) = argument("--split-px") {
+        options.split_tracks_px = Some(px.parse()?);
+    }
+    if flag("--no-split") {
+        options.split_tracks_px = None;
     }
     if let Some(n) = argument("--neighbours") {
         options.matching.neighbours = n.parse()?;

@@ -11,9 +11,11 @@
 //! model's footprint, since ODM reconstructed no sea.
 //!
 //! `cargo bench --bench refine_brighton [-- --max-side PX --prior-horizontal-m M
-//! --prior-vertical-m M --prior-attitude-deg D --start auto|images|priors --no-align]`
+//! --prior-vertical-m M --prior-attitude-deg D --start auto|images|priors --no-align --split-px PX --no-split]`
 //!
-//! `--no-align` keeps the keypoints as detected (no patch alignment of the tracks).
+//! `--no-align` keeps the keypoints as detected (no patch alignment of the tracks);
+//! `--split-px` sets how far (pixels) a track's observations may miss one point
+//! before it is split, `--no-split` keeps the tracks as the matches chain them.
 
 use std::error::Error;
 use std::path::PathBuf;
@@ -91,6 +93,12 @@ fn main() -> Result<(), Box<dyn Error>> {
         let mut options = RefineOptions { prior, intrinsics: mode, max_side_px, start, ..RefineOptions::default() };
         if std::env::args().any(|a| a == "--no-align") {
             options.align = None;
+        }
+        if let Some(px) = argument("--split-px") {
+            options.split_tracks_px = Some(px.parse()?);
+        }
+        if std::env::args().any(|a| a == "--no-split") {
+            options.split_tracks_px = None;
         }
         let started = Instant::now();
         let refinement = refine::refine(&capture, &options, &twinspect::reconstruct::Silent)?;

@@ -69,6 +69,10 @@ pub struct RefineOptions {
     /// Patch alignment of each track's keypoints before the second
     /// adjustment (`None`: the keypoints as detected).
     pub align: Option<AlignParams>,
+    /// Before the second adjustment, a track is split where its
+    /// observations do not meet within this many pixels of one point
+    /// (`None`: the tracks as the matches chain them).
+    pub split_tracks_px: Option<f64>,
 }
 
 /// Where the bundle adjustment starts.
@@ -114,6 +118,7 @@ impl Default for RefineOptions {
             intrinsics: IntrinsicsMode::Fixed,
             start: StartFrom::Auto,
             align: Some(AlignParams::default()),
+            split_tracks_px: Some(3.0),
         }
     }
 }
@@ -460,7 +465,22 @@ pub fn refine(dir: &Path, options: &RefineOptions, progress: &dyn Progress) -> R
             (m.len() >= options.min_pair_inliers).then_some(((i, j), m))
         })
         .collect();
-    let mut triangulated = triangulate_all(&observed_tracks(&guided, &rays, &features), &consistent);
+    let guided_tracks = observed_tracks(&guided, &rays, &features);
+    // A wrong match that joined two points' chains is cut here, where the
+    // poses can tell the points apart, rather than left to the adjustment,
+    // which would keep the larger part and drop the other point.
+    let mut triangulated = match options.split_tracks_px {
+        Some(max_error_px) => {
+            // Pixels at the focal lengths the first adjustment found.
+            let scale = 1.0 + first.intrinsics.focal_scale;
+            let focal_px: Vec<f64> = views.iter().map(|v| 0.5 * scale * (v.camera.fx_px + v.camera.fy_px)).collect();
+            guided_tracks
+                .par_iter()
+                .flat_map_iter(|obs| tracks::triangulate_split(obs, &consistent, &focal_px, max_error_px, 1.0))
+                .collect()
+        }
+        None => triangulate_all(&guided_tracks, &consistent),
+    };
     let alignment =
         options.align.map(|params| photometric::align_tracks(&mut triangulated, views, &consistent, &params));
     let mut adjusted = adjust_rounds(views, &priors, &sigma, &consistent, first.intrinsics, triangulated, options);

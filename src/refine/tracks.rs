@@ -3,7 +3,11 @@
 //! position, triangulated from the prior poses by linear least squares.
 //!
 //! A track may hold one keypoint per frame: a match that would give it a
-//! second (a wrong match somewhere along its chain) is left out.
+//! second (a wrong match somewhere along its chain) is left out. Once the
+//! poses are consistent, a track is also split where its observations do
+//! not meet in one point ([`triangulate_split`]): a wrong match that joined
+//! two points' chains makes two tracks, not one that the adjustment then
+//! cuts down to the larger part.
 
 use std::collections::HashMap;
 
@@ -135,6 +139,96 @@ pub fn triangulate(
     in_front.then_some(point)
 }
 
+/// `observations` triangulated as one point or, where a wrong match joined
+/// two points' chains, as one point per chain. When the least-squares
+/// point misses an observation by more than `max_error_px` (pixels, at
+/// each frame's `focal_px`), the largest group of observations that all
+/// meet within that of one point is taken (a hypothesis from each pair at
+/// least `min_angle_deg` apart, as COLMAP's triangulation does, refined by
+/// least squares over its inliers), then the largest of the rest, while
+/// groups of three or more are found. A group seen only twice is as likely
+/// two wrong matches as a point (on repeated texture they meet anywhere
+/// along the epipolar line), so it makes no track, and nor do the
+/// observations left over. Where fewer than two groups are found the track
+/// stays whole: a stray observation is the adjustment's robust loss to
+/// drop, and on the DJI set cutting such tracks down here made the poses
+/// worse.
+pub fn triangulate_split(
+    observations: &[Observation],
+    camera_from_world: &[Isometry3<f64>],
+    focal_px: &[f64],
+    max_error_px: f64,
+    min_angle_deg: f64,
+) -> Vec<(Vec<Observation>, Point3<f64>)> {
+    let within = |o: &Observation, point: &Point3<f64>| {
+        let p = camera_from_world[o.frame] * point;
+        p.z > 0.0 && (p.coords.xy() / p.z - o.ray.coords).norm() * focal_px[o.frame] <= max_error_px
+    };
+    let whole = triangulate(observations, camera_from_world, min_angle_deg);
+    let as_one = |point: Option<Point3<f64>>| point.map(|p| vec![(observations.to_vec(), p)]).unwrap_or_default();
+    // Most tracks meet in one point: no search.
+    if whole.is_some_and(|point| observations.iter().all(|o| within(o, &point))) || observations.len() < 6 {
+        return as_one(whole);
+    }
+    let mut rest = observations.to_vec();
+    let mut groups = Vec::new();
+    while rest.len() >= 3 {
+        let Some((inliers, point)) = largest_group(&rest, camera_from_world, min_angle_deg, &within) else {
+            break;
+        };
+        if inliers.len() < 3 {
+            break;
+        }
+        let mut group = Vec::with_capacity(inliers.len());
+        let mut others = Vec::with_capacity(rest.len() - inliers.len());
+        for (k, o) in rest.into_iter().enumerate() {
+            if inliers.contains(&k) { group.push(o) } else { others.push(o) }
+        }
+        groups.push((group, point));
+        rest = others;
+    }
+    if groups.len() >= 2 { groups } else { as_one(whole) }
+}
+
+/// The hypothesis with most inliers (indices into `observations`) of at
+/// least two, refined once by least squares; `None` when no pair makes one.
+/// Tracks longer than a dozen observations try each of eight spread anchors
+/// against every other observation instead of every pair.
+fn largest_group(
+    observations: &[Observation],
+    camera_from_world: &[Isometry3<f64>],
+    min_angle_deg: f64,
+    within: &impl Fn(&Observation, &Point3<f64>) -> bool,
+) -> Option<(Vec<usize>, Point3<f64>)> {
+    let n = observations.len();
+    let anchors: Vec<usize> = if n <= 12 { (0..n).collect() } else { (0..8).map(|k| k * n / 8).collect() };
+    let inliers_of =
+        |point: &Point3<f64>| -> Vec<usize> { (0..n).filter(|&k| within(&observations[k], point)).collect() };
+    let mut best: Option<(Vec<usize>, Point3<f64>)> = None;
+    for &a in &anchors {
+        for b in 0..n {
+            if b == a || (b < a && anchors.contains(&b)) {
+                continue;
+            }
+            let Some(point) = triangulate(&[observations[a], observations[b]], camera_from_world, min_angle_deg) else {
+                continue;
+            };
+            let inliers = inliers_of(&point);
+            if inliers.len() >= 2 && best.as_ref().is_none_or(|(kept, _)| inliers.len() > kept.len()) {
+                best = Some((inliers, point));
+            }
+        }
+    }
+    let (inliers, point) = best?;
+    let subset: Vec<Observation> = inliers.iter().map(|&k| observations[k]).collect();
+    // The least-squares point over the inliers, where it keeps at least
+    // as many; else the pair's.
+    match triangulate(&subset, camera_from_world, min_angle_deg) {
+        Some(refined) if inliers_of(&refined).len() >= inliers.len() => Some((inliers_of(&refined), refined)),
+        _ => Some((inliers, point)),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -187,5 +281,73 @@ mod tests {
         // From one camera twice there is no baseline.
         let same = [observations[0], Observation { frame: 0, ..observations[0] }];
         assert!(triangulate(&same, &cameras, 1.0).is_none());
+    }
+
+    /// Eight cameras on a line at x = −3.5 … 3.5 m, looking along +z.
+    fn row_of_cameras() -> Vec<Isometry3<f64>> {
+        (0..8)
+            .map(|k| Isometry3::from_parts(Translation3::new(3.5 - k as f64, 0.0, 0.0), UnitQuaternion::identity()))
+            .collect()
+    }
+
+    fn seen(cameras: &[Isometry3<f64>], frames: std::ops::Range<usize>, point: Point3<f64>) -> Vec<Observation> {
+        frames
+            .map(|frame| {
+                let p = cameras[frame] * point;
+                Observation { frame, ray: Point2::new(p.x / p.z, p.y / p.z), pixel: Point2::origin() }
+            })
+            .collect()
+    }
+
+    fn frames_of(split: &[(Vec<Observation>, Point3<f64>)]) -> Vec<Vec<usize>> {
+        split.iter().map(|(o, _)| o.iter().map(|o| o.frame).collect()).collect()
+    }
+
+    #[test]
+    fn a_track_whose_observations_meet_in_one_point_stays_one_track() {
+        let cameras = row_of_cameras();
+        let point = Point3::new(0.2, 0.1, 6.0);
+        let observations = seen(&cameras, 0..8, point);
+        let split = triangulate_split(&observations, &cameras, &[500.0; 8], 3.0, 1.0);
+        assert_eq!(split.len(), 1);
+        assert_eq!(split[0].0, observations);
+        assert!((split[0].1 - point).norm() < 1e-9);
+    }
+
+    #[test]
+    fn a_track_that_a_wrong_match_chained_across_two_points_splits_into_one_track_per_point() {
+        let cameras = row_of_cameras();
+        // Frames 0–4 see one corner, frames 5–7 another 40 cm away: a
+        // wrong match between frames 4 and 5 joined their chains.
+        let (first, second) = (Point3::new(0.2, 0.1, 6.0), Point3::new(0.6, 0.1, 6.0));
+        let observations: Vec<Observation> =
+            seen(&cameras, 0..5, first).into_iter().chain(seen(&cameras, 5..8, second)).collect();
+        let split = triangulate_split(&observations, &cameras, &[500.0; 8], 3.0, 1.0);
+        assert_eq!(frames_of(&split), vec![vec![0, 1, 2, 3, 4], vec![5, 6, 7]]);
+        assert!((split[0].1 - first).norm() < 1e-9);
+        assert!((split[1].1 - second).norm() < 1e-9);
+    }
+
+    #[test]
+    fn a_part_of_a_split_track_seen_only_twice_makes_no_track() {
+        let cameras = row_of_cameras();
+        let points = [Point3::new(0.2, 0.1, 6.0), Point3::new(0.6, 0.1, 6.0), Point3::new(-0.5, 0.3, 6.0)];
+        let observations: Vec<Observation> = seen(&cameras, 0..3, points[0])
+            .into_iter()
+            .chain(seen(&cameras, 3..6, points[1]))
+            .chain(seen(&cameras, 6..8, points[2]))
+            .collect();
+        let split = triangulate_split(&observations, &cameras, &[500.0; 8], 3.0, 1.0);
+        assert_eq!(frames_of(&split), vec![vec![0, 1, 2], vec![3, 4, 5]]);
+    }
+
+    #[test]
+    fn a_track_with_one_stray_observation_stays_whole_for_the_adjustment_to_drop_it() {
+        let cameras = row_of_cameras();
+        let mut observations = seen(&cameras, 0..8, Point3::new(0.2, 0.1, 6.0));
+        observations[7].ray.y += 0.05; // 25 px off at 500 px focal.
+        let split = triangulate_split(&observations, &cameras, &[500.0; 8], 3.0, 1.0);
+        assert_eq!(split.len(), 1);
+        assert_eq!(split[0].0, observations);
     }
 }
