@@ -223,8 +223,9 @@ fn largest_group(
     let subset: Vec<Observation> = inliers.iter().map(|&k| observations[k]).collect();
     // The least-squares point over the inliers, where it keeps at least
     // as many; else the pair's.
-    match triangulate(&subset, camera_from_world, min_angle_deg) {
-        Some(refined) if inliers_of(&refined).len() >= inliers.len() => Some((inliers_of(&refined), refined)),
+    let refined = triangulate(&subset, camera_from_world, min_angle_deg).map(|p| (inliers_of(&p), p));
+    match refined {
+        Some((kept, refined)) if kept.len() >= inliers.len() => Some((kept, refined)),
         _ => Some((inliers, point)),
     }
 }
