@@ -12,11 +12,12 @@
 //! the same capture, side by side.
 //!
 //! `cargo bench --bench refine [-- --views N --width W --height H --scenes tower,dog,chair
-//! --noise-m M --bias-m M --noise-deg D --keypoints N --neighbours N --start images,priors --no-align --split-px PX --no-split --fscore --worst N]`
+//! --noise-m M --bias-m M --noise-deg D --keypoints N --neighbours N --start images,priors --no-align --split-px PX --no-split --no-complete --fscore --worst N]`
 //!
 //! `--no-align` keeps the keypoints as detected (no patch alignment of the tracks);
 //! `--split-px` sets how far (pixels) a track's observations may miss one point
-//! before it is split, `--no-split` keeps the tracks as the matches chain them.
+//! before it is split, `--no-split` keeps the tracks as the matches chain them;
+//! `--no-complete` adds no observations where matching found none (no track completion).
 
 use std::error::Error;
 use std::path::Path;
@@ -136,6 +137,9 @@ fn main() -> Result<(), Box<dyn Error>> {
     if flag("--no-split") {
         options.split_tracks_px = None;
     }
+    if flag("--no-complete") {
+        options.complete = None;
+    }
     if let Some(n) = argument("--neighbours") {
         options.matching.neighbours = n.parse()?;
     }
@@ -215,6 +219,12 @@ fn main() -> Result<(), Box<dyn Error>> {
                 println!(
                     "    keypoints aligned: {} (median shift {:.2} px), left as detected: {}",
                     a.aligned, a.median_shift_px, a.kept
+                );
+            }
+            if let Some(c) = refinement.completion {
+                println!(
+                    "    tracks completed: {} observations added to {} tracks ({} tried)",
+                    c.added, c.tracks_extended, c.tried
                 );
             }
             if let Some(n) = argument("--worst") {

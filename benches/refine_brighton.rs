@@ -11,11 +11,12 @@
 //! model's footprint, since ODM reconstructed no sea.
 //!
 //! `cargo bench --bench refine_brighton [-- --max-side PX --prior-horizontal-m M
-//! --prior-vertical-m M --prior-attitude-deg D --start auto|images|priors --no-align --split-px PX --no-split]`
+//! --prior-vertical-m M --prior-attitude-deg D --start auto|images|priors --no-align --split-px PX --no-split --no-complete]`
 //!
 //! `--no-align` keeps the keypoints as detected (no patch alignment of the tracks);
 //! `--split-px` sets how far (pixels) a track's observations may miss one point
-//! before it is split, `--no-split` keeps the tracks as the matches chain them.
+//! before it is split, `--no-split` keeps the tracks as the matches chain them;
+//! `--no-complete` adds no observations where matching found none (no track completion).
 
 use std::error::Error;
 use std::path::PathBuf;
@@ -100,6 +101,9 @@ fn main() -> Result<(), Box<dyn Error>> {
         if std::env::args().any(|a| a == "--no-split") {
             options.split_tracks_px = None;
         }
+        if std::env::args().any(|a| a == "--no-complete") {
+            options.complete = None;
+        }
         let started = Instant::now();
         let refinement = refine::refine(&capture, &options, &twinspect::reconstruct::Silent)?;
         let refine_s = started.elapsed().as_secs_f64();
@@ -178,6 +182,12 @@ fn main() -> Result<(), Box<dyn Error>> {
             println!(
                 "  keypoints aligned: {} (median shift {:.2} px), left as detected: {}",
                 a.aligned, a.median_shift_px, a.kept
+            );
+        }
+        if let Some(c) = refinement.completion {
+            println!(
+                "  tracks completed: {} observations added to {} tracks ({} tried)",
+                c.added, c.tracks_extended, c.tried
             );
         }
         let moved: Vec<String> = refinement

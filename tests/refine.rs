@@ -108,6 +108,11 @@ fn degraded_navigation_is_refined_onto_the_images_and_the_dataset_keeps_its_prio
     assert!(alignment.aligned > 0 && alignment.kept > 0, "{alignment:?}");
     assert_eq!(report["keypoint_alignment"]["aligned"].as_u64(), Some(alignment.aligned as u64));
     assert_eq!(report["keypoint_alignment"]["kept"].as_u64(), Some(alignment.kept as u64));
+    // So did the track completion (on by default): it added observations
+    // where matching had found none, and the report says how many.
+    let completion = refinement.completion.expect("the tracks were completed");
+    assert!(completion.added > 0 && completion.tried >= completion.added, "{completion:?}");
+    assert_eq!(report["track_completion"]["added"].as_u64(), Some(completion.added as u64));
     let sparse = twinspect::cloud::ply::read(&dir.path().join("sparse.ply")).unwrap();
     assert_eq!(sparse.len(), refinement.points.len());
     // Each point carries the frames that see it: two at least, and the
@@ -202,6 +207,19 @@ fn the_refine_command_writes_a_refined_copy_and_leaves_the_capture_untouched() {
     let report: Value =
         serde_json::from_str(&std::fs::read_to_string(as_detected.join("refine.json")).unwrap()).unwrap();
     assert!(report["keypoint_alignment"].is_null(), "{}", report["keypoint_alignment"]);
+    // Without the alignment's patches there is no completion either.
+    assert!(report["track_completion"].is_null(), "{}", report["track_completion"]);
+
+    // --no-track-completion keeps the alignment and adds no observations.
+    let as_matched = dir.path().join("as-matched");
+    let output = twinspect(
+        &[&["refine", arg(&capture), "--out", arg(&as_matched), "--no-track-completion"][..], &priors].concat(),
+    );
+    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    let report: Value =
+        serde_json::from_str(&std::fs::read_to_string(as_matched.join("refine.json")).unwrap()).unwrap();
+    assert!(report["track_completion"].is_null() && report["keypoint_alignment"].is_object(), "{report}");
+    assert!(aligned["track_completion"]["added"].as_u64().unwrap() > 0, "{}", aligned["track_completion"]);
 
     // A folder with no transforms.json: a clear error naming it, nothing written.
     let empty = dir.path().join("empty");

@@ -1,6 +1,6 @@
 //! `twinspect refine CAPTURE_DIR [--out DIR] [--prior-horizontal-m M
 //! --prior-vertical-m M --prior-attitude-deg D] [--intrinsics
-//! fixed|focal|full] [--start auto|images|priors] [--no-keypoint-alignment] [--max-keypoints N]
+//! fixed|focal|full] [--start auto|images|priors] [--no-keypoint-alignment] [--no-track-completion] [--max-keypoints N]
 //! [--neighbours N]`: bundle
 //! adjustment of the capture's poses with the telemetry as priors.
 
@@ -8,7 +8,8 @@ use std::path::{Path, PathBuf};
 
 use super::reconstruct::Bar;
 use crate::refine::{
-    self, RefineOptions, StartFrom, bundle::PriorSigma, intrinsics::IntrinsicsMode, output, photometric::AlignParams,
+    self, RefineOptions, StartFrom, bundle::PriorSigma, completion::CompletionParams, intrinsics::IntrinsicsMode,
+    output, photometric::AlignParams,
 };
 
 /// The adjustment's settings as `refine`, `reconstruct --refine` and `fly
@@ -40,6 +41,10 @@ pub struct AdjustmentArgs {
     /// patches onto one point before the final adjustment.
     #[arg(long)]
     no_keypoint_alignment: bool,
+    /// Add no observations where matching found none, instead of looking for each track's patch
+    /// in the frames that should see its point (off, too, without the keypoint alignment).
+    #[arg(long)]
+    no_track_completion: bool,
 }
 
 impl AdjustmentArgs {
@@ -54,6 +59,7 @@ impl AdjustmentArgs {
             intrinsics: self.intrinsics,
             start: self.start,
             align: (!self.no_keypoint_alignment).then(AlignParams::default),
+            complete: (!self.no_track_completion).then(CompletionParams::default),
             ..RefineOptions::default()
         }
     }

@@ -12,6 +12,7 @@
 //! `refine.json` and `sparse.ply`).
 
 pub mod bundle;
+pub mod completion;
 pub mod epipolar;
 pub mod evaluate;
 pub mod features;
@@ -32,6 +33,7 @@ use rayon::prelude::*;
 use crate::reconstruct::Progress;
 use crate::reconstruct::input::{self, InputError, View};
 use bundle::{BundleParams, Pose, PriorSigma};
+use completion::{CompletionParams, CompletionSummary};
 use epipolar::RansacParams;
 use features::{FeatureParams, Features};
 use intrinsics::{Correction, IntrinsicsMode};
@@ -73,6 +75,10 @@ pub struct RefineOptions {
     /// observations do not meet within this many pixels of one point
     /// (`None`: the tracks as the matches chain them).
     pub split_tracks_px: Option<f64>,
+    /// After the alignment, each track's point is looked for in the frames
+    /// that should see it and have no observation of it (`None`: the
+    /// tracks as matched). Needs `align`'s patches; off without it.
+    pub complete: Option<CompletionParams>,
 }
 
 /// Where the bundle adjustment starts.
@@ -119,6 +125,7 @@ impl Default for RefineOptions {
             start: StartFrom::Auto,
             align: Some(AlignParams::default()),
             split_tracks_px: Some(3.0),
+            complete: Some(CompletionParams::default()),
         }
     }
 }
@@ -257,6 +264,8 @@ pub struct Refinement {
     pub start: Option<StartSummary>,
     /// How the keypoints were aligned (`None` when they were not).
     pub alignment: Option<AlignSummary>,
+    /// How many observations the track completion added (`None` when off).
+    pub completion: Option<CompletionSummary>,
 }
 
 /// What the start from the pairs' motions used.
@@ -483,6 +492,9 @@ pub fn refine(dir: &Path, options: &RefineOptions, progress: &dyn Progress) -> R
     };
     let alignment =
         options.align.map(|params| photometric::align_tracks(&mut triangulated, views, &consistent, &params));
+    let completion = options.align.zip(options.complete).map(|(align, complete)| {
+        completion::complete_tracks(&mut triangulated, views, &consistent, &first.intrinsics, &align, &complete)
+    });
     let mut adjusted = adjust_rounds(views, &priors, &sigma, &consistent, first.intrinsics, triangulated, options);
     adjusted.before_per_frame = first.before_per_frame;
     adjusted.iterations += first.iterations;
@@ -567,6 +579,7 @@ pub fn refine(dir: &Path, options: &RefineOptions, progress: &dyn Progress) -> R
         start_from,
         start: start_summary,
         alignment,
+        completion,
     })
 }
 

@@ -16,8 +16,8 @@ use serde_json::Value;
 
 use super::intrinsics::{Correction, IntrinsicsMode, corrected_opencv};
 use super::{
-    AlignSummary, ErrorStats, PRIOR_NAME, PairResult, RefineError, RefineTimes, Refinement, StartFrom, StartSummary,
-    bundle::PriorSigma,
+    AlignSummary, CompletionSummary, ErrorStats, PRIOR_NAME, PairResult, RefineError, RefineTimes, Refinement,
+    StartFrom, StartSummary, bundle::PriorSigma,
 };
 use crate::cloud::{PointCloud, ScalarField, ScalarType, ply};
 use crate::reconstruct::input::{intrinsics_of, opengl_camera_to_world};
@@ -236,6 +236,8 @@ struct Report<'a> {
     start: Option<StartSummary>,
     /// How many keypoints the patch alignment moved (absent when off).
     keypoint_alignment: Option<AlignSummary>,
+    /// How many observations the track completion added (absent when off).
+    track_completion: Option<CompletionSummary>,
     times: RefineTimes,
     frames: Vec<FrameJson<'a>>,
     rejected: Vec<RejectedJson<'a>>,
@@ -332,6 +334,7 @@ impl<'a> Report<'a> {
             start_from: r.start_from,
             start: r.start,
             keypoint_alignment: r.alignment,
+            track_completion: r.completion,
             times: r.times,
             frames,
             rejected,

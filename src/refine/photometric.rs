@@ -94,16 +94,7 @@ fn align_track(
     params: &AlignParams,
 ) -> Vec<Option<f64>> {
     let depth = |o: &Observation| (camera_from_world[o.frame] * point).z;
-    // Each view's direction to the point, once.
-    let directions: Vec<Vector3<f64>> = observations
-        .iter()
-        .map(|o| (camera_from_world[o.frame].inverse().translation.vector - point.coords).normalize())
-        .collect();
-    let mean: Vector3<f64> = directions.iter().sum();
-    let Some(reference) = (0..observations.len())
-        .filter(|&k| depth(&observations[k]) > 0.0)
-        .max_by(|&a, &b| directions[a].dot(&mean).total_cmp(&directions[b].dot(&mean)))
-    else {
+    let Some(reference) = reference_observation(observations, point, camera_from_world) else {
         return vec![None; observations.len()];
     };
     let r = observations[reference];
@@ -135,10 +126,29 @@ fn align_track(
     shifts
 }
 
+/// The observation a track's others are aligned to: the view whose
+/// direction to the point is nearest the track's mean direction, among
+/// those that see the point in front; `None` when none does.
+pub(super) fn reference_observation(
+    observations: &[Observation],
+    point: &Point3<f64>,
+    camera_from_world: &[Isometry3<f64>],
+) -> Option<usize> {
+    // Each view's direction to the point, once.
+    let directions: Vec<Vector3<f64>> = observations
+        .iter()
+        .map(|o| (camera_from_world[o.frame].inverse().translation.vector - point.coords).normalize())
+        .collect();
+    let mean: Vector3<f64> = directions.iter().sum();
+    (0..observations.len())
+        .filter(|&k| (camera_from_world[observations[k].frame] * point).z > 0.0)
+        .max_by(|&a, &b| directions[a].dot(&mean).total_cmp(&directions[b].dot(&mean)))
+}
+
 /// The linear part of the map from reference pixels to `other` pixels
 /// near `pixel`, for the plane through its point (at `depth_m` along the
 /// reference camera's axis) that faces the reference camera.
-fn plane_warp(
+pub(super) fn plane_warp(
     reference: &View,
     reference_from_world: &Isometry3<f64>,
     pixel: Point2<f64>,
@@ -160,7 +170,7 @@ fn plane_warp(
 /// The reference patch, normalised, with its steepest-descent images and
 /// the inverse of its Gauss–Newton Hessian (inverse compositional: both
 /// are computed once per track).
-struct Template {
+pub(super) struct Template {
     offsets: Vec<Vector2<f64>>,
     values: Vec<f64>,
     steepest: Vec<Vector6<f64>>,
@@ -168,7 +178,7 @@ struct Template {
 }
 
 impl Template {
-    fn new(view: &View, pixel: Point2<f64>, radius_px: i32) -> Option<Template> {
+    pub(super) fn new(view: &View, pixel: Point2<f64>, radius_px: i32) -> Option<Template> {
         let offsets: Vec<Vector2<f64>> = (-radius_px..=radius_px)
             .flat_map(|dy| (-radius_px..=radius_px).map(move |dx| Vector2::new(f64::from(dx), f64::from(dy))))
             .collect();
@@ -200,7 +210,7 @@ impl Template {
 
     /// Where the template's centre lies in `view`, from `start` and the
     /// warp's linear part `linear`; `None` when the alignment fails.
-    fn align(
+    pub(super) fn align(
         &self,
         view: &View,
         start: Point2<f64>,
@@ -261,23 +271,24 @@ fn mean_and_spread(values: &[f64]) -> Option<(f64, f64)> {
     (variance > 1e-8).then(|| (mean, variance.sqrt()))
 }
 
+/// Views of a textured plane, for the tests here and in the completion's.
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::reconstruct::input::Pinhole;
-    use nalgebra::Translation3;
+pub(super) mod test_views {
+    use nalgebra::{Isometry3, Translation3};
+
+    use crate::reconstruct::input::{Pinhole, View};
 
     /// A smooth texture (a few sinusoids, in texture units).
-    fn texture(x: f64, y: f64) -> f64 {
+    pub fn texture(x: f64, y: f64) -> f64 {
         0.5 + 0.2 * (0.45 * x + 0.15 * y).sin() + 0.15 * (0.2 * x - 0.55 * y).cos() + 0.1 * (0.85 * x + 0.4 * y).sin()
     }
 
-    fn camera() -> Pinhole {
+    pub fn camera() -> Pinhole {
         Pinhole { width_px: 120, height_px: 90, fx_px: 100.0, fy_px: 100.0, cx_px: 60.0, cy_px: 45.0 }
     }
 
     /// A view whose pixel centre `(x, y)` shows `texture(image_to_texture(x, y))`.
-    fn view(camera_from_world: Isometry3<f64>, image_to_texture: impl Fn(f64, f64) -> (f64, f64)) -> View {
+    pub fn view(camera_from_world: Isometry3<f64>, image_to_texture: impl Fn(f64, f64) -> (f64, f64)) -> View {
         let camera = camera();
         let gray = (0..camera.height_px)
             .flat_map(|y| (0..camera.width_px).map(move |x| (f64::from(x) + 0.5, f64::from(y) + 0.5)))
@@ -290,16 +301,27 @@ mod tests {
         View { file_path: String::new(), frame_index: 0, camera, camera_from_world, gray, rgb: vec![[0; 3]; pixels] }
     }
 
-    /// A camera at `x_m` along the world x axis, looking down +z at the
-    /// plane z = 2 m, which carries the texture at 40 texture units per metre.
-    fn view_of_plane(x_m: f64) -> View {
-        let camera_from_world = Isometry3::from(Translation3::new(-x_m, 0.0, 0.0));
-        view(camera_from_world, |u, v| {
-            let ray = camera().ray(u, v);
-            let on_plane = ray * 2.0 + Vector3::new(x_m, 0.0, 0.0);
+    /// A camera at `world_from_camera` looking at the plane z = 2 m, which
+    /// carries the texture at 40 texture units per metre.
+    pub fn view_of_plane_from(world_from_camera: Isometry3<f64>) -> View {
+        view(world_from_camera.inverse(), |u, v| {
+            let direction = world_from_camera.rotation * camera().ray(u, v);
+            let origin = world_from_camera.translation.vector;
+            let on_plane = origin + direction * ((2.0 - origin.z) / direction.z);
             (40.0 * on_plane.x, 40.0 * on_plane.y)
         })
     }
+
+    /// A camera at `x_m` along the world x axis, looking down +z at the plane.
+    pub fn view_of_plane(x_m: f64) -> View {
+        view_of_plane_from(Isometry3::from(Translation3::new(x_m, 0.0, 0.0)))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::test_views::{camera, view, view_of_plane};
+    use super::*;
 
     fn observation(view: &View, frame: usize, pixel: Point2<f64>) -> Observation {
         Observation { frame, ray: Point2::from(view.camera.ray(pixel.x, pixel.y).xy()), pixel }
