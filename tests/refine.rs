@@ -74,6 +74,8 @@ fn degraded_navigation_is_refined_onto_the_images_and_the_dataset_keeps_its_prio
     );
     let rejected: Vec<&str> = refinement.frames.iter().filter_map(|f| f.rejected.as_deref()).collect();
     assert!(rejected.is_empty(), "{rejected:?}");
+    // An orbit fixes the frame: nothing is left to the priors alone.
+    assert!(refinement.warnings.is_empty(), "{:?}", refinement.warnings);
 
     // The shared bias is not observable from images (the priors hold the
     // frame), so poses are judged after the similarity that best maps the
@@ -163,6 +165,47 @@ fn a_frame_that_matches_nothing_is_rejected_with_its_reason_and_left_out_of_the_
 }
 
 #[test]
+fn cameras_on_one_line_are_refined_on_their_attitude_priors_and_the_report_says_so() {
+    // A straight pass beside the tower: 24 frames along a line 8 m long,
+    // each turned to the tower's centre, with 0.1 m and 0.3° of noise.
+    let dir = tempfile::tempdir().unwrap();
+    let scene = Scene::builtin("tower", Variant::Reference).unwrap();
+    let intrinsics = CameraIntrinsics::sim_at(320, 240);
+    let (centre, radius_m, half_fov) = twinspect_sim::world::render::framing(&scene, &intrinsics);
+    let distance_m = radius_m / (0.9 * half_fov).sin();
+    let world_from_camera: Vec<Isometry3<f64>> = (0..24)
+        .map(|i| {
+            let eye = centre + Vector3::new(-4.0 + 8.0 * f64::from(i) / 23.0, -distance_m, 0.3 * distance_m);
+            twinspect_sim::world::world_from_camera_looking_at(&eye, &centre).unwrap()
+        })
+        .collect();
+    let error = NavigationError { bias_m: Vector3::zeros(), noise_m: 0.1, attitude_noise_deg: 0.3, seed: 7 };
+    // The reported centres on the line too (a straight pass's telemetry).
+    let reported: Vec<Isometry3<f64>> = synthetic::degrade(&world_from_camera, &error)
+        .into_iter()
+        .zip(&world_from_camera)
+        .map(|(r, t)| Isometry3::from_parts(t.translation, r.rotation))
+        .collect();
+    synthetic::write_capture_reported(&scene, &intrinsics, &world_from_camera, &reported, dir.path()).unwrap();
+    let options = RefineOptions {
+        prior: PriorSigma { horizontal_m: 0.1, vertical_m: 0.1, attitude_deg: 0.3 },
+        ..RefineOptions::default()
+    };
+    let refinement = refine::refine(dir.path(), &options, &twinspect::reconstruct::Silent).unwrap();
+    assert!(refinement.frames.iter().all(|f| f.refined.is_some()), "every frame refined");
+    assert_eq!(refinement.warnings.len(), 1, "{:?}", refinement.warnings);
+    assert!(
+        refinement.warnings[0].contains("one line") && refinement.warnings[0].contains("8.00 m"),
+        "{:?}",
+        refinement.warnings
+    );
+    refine::output::write(&refinement, None).unwrap();
+    let report: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("refine.json")).unwrap()).unwrap();
+    assert_eq!(report["warnings"], serde_json::json!(refinement.warnings));
+}
+
+#[test]
 fn cameras_with_no_baseline_fail_naming_the_capture_and_why() {
     let dir = tempfile::tempdir().unwrap();
     let truth = degraded_capture(12, 320, 240, dir.path(), 0.0, 0.0);
@@ -198,26 +241,21 @@ fn the_refine_command_writes_a_refined_copy_and_leaves_the_capture_untouched() {
     let aligned: Value = serde_json::from_str(&std::fs::read_to_string(out.join("refine.json")).unwrap()).unwrap();
     assert!(aligned["keypoint_alignment"]["aligned"].as_u64().unwrap() > 0, "{}", aligned["keypoint_alignment"]);
 
+    // Refined into `name` with `flag`; its refine.json.
+    let refined_with = |name: &str, flag: &str| -> Value {
+        let out = dir.path().join(name);
+        let output = twinspect(&[&["refine", arg(&capture), "--out", arg(&out), flag][..], &priors].concat());
+        assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+        serde_json::from_str(&std::fs::read_to_string(out.join("refine.json")).unwrap()).unwrap()
+    };
     // --no-keypoint-alignment leaves the keypoints as detected, and says so.
-    let as_detected = dir.path().join("as-detected");
-    let output = twinspect(
-        &[&["refine", arg(&capture), "--out", arg(&as_detected), "--no-keypoint-alignment"][..], &priors].concat(),
-    );
-    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
-    let report: Value =
-        serde_json::from_str(&std::fs::read_to_string(as_detected.join("refine.json")).unwrap()).unwrap();
+    let report = refined_with("as-detected", "--no-keypoint-alignment");
     assert!(report["keypoint_alignment"].is_null(), "{}", report["keypoint_alignment"]);
     // Without the alignment's patches there is no completion either.
     assert!(report["track_completion"].is_null(), "{}", report["track_completion"]);
 
     // --no-track-completion keeps the alignment and adds no observations.
-    let as_matched = dir.path().join("as-matched");
-    let output = twinspect(
-        &[&["refine", arg(&capture), "--out", arg(&as_matched), "--no-track-completion"][..], &priors].concat(),
-    );
-    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
-    let report: Value =
-        serde_json::from_str(&std::fs::read_to_string(as_matched.join("refine.json")).unwrap()).unwrap();
+    let report = refined_with("as-matched", "--no-track-completion");
     assert!(report["track_completion"].is_null() && report["keypoint_alignment"].is_object(), "{report}");
     assert!(aligned["track_completion"]["added"].as_u64().unwrap() > 0, "{}", aligned["track_completion"]);
 

@@ -99,6 +99,9 @@ pub fn run(args: &RefineArgs) -> anyhow::Result<()> {
     let result = refine::refine(&args.capture_dir, &options, &progress);
     progress.bar.finish_and_clear();
     let refinement = result?;
+    for warning in &refinement.warnings {
+        tracing::warn!("{warning}");
+    }
     for frame in &refinement.frames {
         if let Some(reason) = &frame.rejected {
             tracing::warn!("rejected {}: {reason}", frame.file_path);
@@ -132,6 +135,9 @@ pub(super) fn refine_in_place(dir: &Path, adjustment: &AdjustmentArgs, progress:
         .map_err(anyhow::Error::from)
         .and_then(|r| Ok((output::write(&r, None)?, r)));
     let (written, refinement) = outcome.inspect_err(|_| progress.bar.finish_and_clear())?;
+    for warning in &refinement.warnings {
+        tracing::warn!("{warning}");
+    }
     Ok(format!(
         "refined {}: {} frames kept, {} rejected; reprojection median {:.2} px → {:.2} px",
         written.dir.display(),

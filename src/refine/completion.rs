@@ -167,6 +167,27 @@ mod tests {
         Observation { frame, ray: Point2::from(view.camera.ray(pixel.x, pixel.y).xy()), pixel }
     }
 
+    /// The first three views' observations of `point`, at its true projections.
+    fn seen_by_the_first_three(views: &[View], poses: &[Isometry3<f64>], point: &Point3<f64>) -> Vec<Observation> {
+        (0..3).map(|k| observation(&views[k], k, camera().project(&(poses[k] * point).coords))).collect()
+    }
+
+    /// Completes `tracks` with the default parameters and no intrinsics correction.
+    fn complete(
+        tracks: &mut [(Vec<Observation>, Point3<f64>)],
+        views: &[View],
+        poses: &[Isometry3<f64>],
+    ) -> CompletionSummary {
+        complete_tracks(
+            tracks,
+            views,
+            poses,
+            &Correction::default(),
+            &AlignParams::default(),
+            &CompletionParams::default(),
+        )
+    }
+
     #[test]
     fn a_frame_that_sees_the_point_but_has_no_observation_of_it_gains_one_at_the_true_pixel() {
         let xs_m = [-0.3, 0.0, 0.3, 0.15];
@@ -177,14 +198,7 @@ mod tests {
         let observations: Vec<Observation> = (0..3).map(|k| observation(&views[k], k, truth[k])).collect();
         // The point as the first adjustment left it: 1 cm off, half a pixel here.
         let mut tracks = vec![(observations, point + nalgebra::Vector3::new(0.01, 0.0, 0.0))];
-        let summary = complete_tracks(
-            &mut tracks,
-            &views,
-            &poses,
-            &Correction::default(),
-            &AlignParams::default(),
-            &CompletionParams::default(),
-        );
+        let summary = complete(&mut tracks, &views, &poses);
         assert_eq!((summary.tried, summary.added, summary.tracks_extended), (1, 1, 1), "{summary:?}");
         let added = tracks[0].0[3];
         assert_eq!(added.frame, 3);
@@ -233,17 +247,9 @@ mod tests {
         views[3] = view(views[3].camera_from_world, |u, v| (0.7 * v + 13.0, -0.9 * u + 5.0));
         let poses: Vec<Isometry3<f64>> = views.iter().map(|v| v.camera_from_world).collect();
         let point = Point3::new(0.05, -0.02, 2.0);
-        let observations: Vec<Observation> =
-            (0..3).map(|k| observation(&views[k], k, camera().project(&(poses[k] * point).coords))).collect();
+        let observations = seen_by_the_first_three(&views, &poses, &point);
         let mut tracks = vec![(observations.clone(), point)];
-        let summary = complete_tracks(
-            &mut tracks,
-            &views,
-            &poses,
-            &Correction::default(),
-            &AlignParams::default(),
-            &CompletionParams::default(),
-        );
+        let summary = complete(&mut tracks, &views, &poses);
         assert_eq!((summary.tried, summary.added), (1, 0), "{summary:?}");
         assert_eq!(tracks[0].0, observations);
     }
@@ -261,17 +267,9 @@ mod tests {
         let poses: Vec<Isometry3<f64>> = views.iter().map(|v| v.camera_from_world).collect();
         let centre_px = camera().project(&(poses[4] * point).coords);
         assert!((centre_px.x - 60.0).abs() < 1e-9, "the turned camera faces the point: {centre_px}");
-        let observations: Vec<Observation> =
-            (0..3).map(|k| observation(&views[k], k, camera().project(&(poses[k] * point).coords))).collect();
+        let observations = seen_by_the_first_three(&views, &poses, &point);
         let mut tracks = vec![(observations, point)];
-        let summary = complete_tracks(
-            &mut tracks,
-            &views,
-            &poses,
-            &Correction::default(),
-            &AlignParams::default(),
-            &CompletionParams::default(),
-        );
+        let summary = complete(&mut tracks, &views, &poses);
         assert_eq!((summary.tried, summary.added), (0, 0), "{summary:?}");
         assert_eq!(tracks[0].0.len(), 3);
     }

@@ -16,6 +16,7 @@ pub mod completion;
 pub mod epipolar;
 pub mod evaluate;
 pub mod features;
+pub mod geometry;
 pub mod intrinsics;
 pub mod matching;
 pub mod motion;
@@ -266,6 +267,9 @@ pub struct Refinement {
     pub alignment: Option<AlignSummary>,
     /// How many observations the track completion added (`None` when off).
     pub completion: Option<CompletionSummary>,
+    /// What the cameras' layout leaves to the priors ([`geometry`]); empty
+    /// when the images and positions fix the frame.
+    pub warnings: Vec<String>,
 }
 
 /// What the start from the pairs' motions used.
@@ -363,6 +367,10 @@ pub fn refine(dir: &Path, options: &RefineOptions, progress: &dyn Progress) -> R
     let centres: Vec<_> = views.iter().map(View::centre).collect();
     let axes: Vec<_> = views.iter().map(View::forward).collect();
     let candidates = matching::candidate_pairs(&centres, &axes, &options.matching);
+    let warnings: Vec<String> = geometry::collinear(&centres)
+        .map(|line| geometry::collinear_warning(&line, options.prior.attitude_deg))
+        .into_iter()
+        .collect();
     progress.stage("matching", candidates.len());
     let rays: Vec<Vec<Vector2<f64>>> = views
         .iter()
@@ -580,6 +588,7 @@ pub fn refine(dir: &Path, options: &RefineOptions, progress: &dyn Progress) -> R
         start: start_summary,
         alignment,
         completion,
+        warnings,
     })
 }
 

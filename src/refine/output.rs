@@ -238,6 +238,8 @@ struct Report<'a> {
     keypoint_alignment: Option<AlignSummary>,
     /// How many observations the track completion added (absent when off).
     track_completion: Option<CompletionSummary>,
+    /// What the cameras' layout leaves to the priors (a line of centres).
+    warnings: &'a [String],
     times: RefineTimes,
     frames: Vec<FrameJson<'a>>,
     rejected: Vec<RejectedJson<'a>>,
@@ -335,6 +337,7 @@ impl<'a> Report<'a> {
             start: r.start,
             keypoint_alignment: r.alignment,
             track_completion: r.completion,
+            warnings: &r.warnings,
             times: r.times,
             frames,
             rejected,
