@@ -3,9 +3,11 @@
 //! tracks, and a bundle adjustment that keeps the telemetry poses as
 //! priors (COLMAP's pose-prior mapper and OpenSfM's GPS-constrained
 //! adjustment do the same). Between its two rounds each track's keypoints
-//! are aligned by their image patches onto one point ([`photometric`]).
+//! are aligned by their image patches onto one point ([`photometric`]) and
+//! looked for in the frames where matching missed them ([`completion`]).
 //! The refined poses stay in the capture's georeferenced frame at true
-//! scale.
+//! scale; a camera layout that leaves part of that frame to the priors
+//! alone is reported ([`geometry`]).
 //!
 //! [`refine`] computes; [`output::write`] writes the refined dataset
 //! (`transforms.json`, the original kept as `transforms.prior.json`,
