@@ -32,6 +32,7 @@ pub struct CompareFlags {
     #[arg(long)]
     threshold_m: Option<f64>,
     /// Smallest defect reported, m² (default: a square of four normal thresholds on a side).
+    /// A defect narrower than that square's side must also stand off the other model by the side.
     #[arg(long)]
     min_defect_area_m2: Option<f64>,
     /// Smallest side of the default smallest defect, metres: what the models resolve sideways.

@@ -110,6 +110,12 @@ impl OrientedBox {
     pub fn extents_m(&self) -> Vector3<f64> {
         self.half_extents_m * 2.0
     }
+
+    /// The second longest edge: how wide a patch is across its length
+    /// (the third is its thickness, along the surface normal).
+    pub fn width_m(&self) -> f64 {
+        sorted_desc(self.extents_m())[1]
+    }
 }
 
 /// One defect.

@@ -148,6 +148,8 @@ pub struct CompareParams {
     pub min_defect_points: usize,
     /// Smallest defect area, m²; `None` takes a square of
     /// [`CompareParams::min_defect_side_thresholds`] normal thresholds on a side.
+    /// A defect narrower than the square's side must also stand off the
+    /// other cloud by that side (see `significant`).
     pub min_defect_area_m2: Option<f64>,
     /// Side of the automatic smallest defect, in normal thresholds (default
     /// 4: a defect must be several times larger across than it is deep at
@@ -455,7 +457,8 @@ pub fn compare(
     let min_defect_area_m2 = params.min_defect_area_m2.unwrap_or_else(|| {
         (params.min_defect_side_thresholds * threshold.normal_m).max(params.min_defect_side_m).powi(2)
     });
-    let defects = significant(defect::assemble(&ref_side, &cur_side, threshold.gap_m), min_defect_area_m2);
+    let least = LeastDefect { side_m: min_defect_area_m2.sqrt(), area_m2: min_defect_area_m2 };
+    let defects = significant(defect::assemble(&ref_side, &cur_side, threshold.gap_m), &least, threshold.search_cap_m);
 
     let mut ref_id = vec![-1i32; ref_pos.len()];
     let mut cur_id = vec![-1i32; cur_pos.len()];
@@ -519,10 +522,36 @@ fn sampled_threshold(
     threshold
 }
 
-/// The defects covering at least `min_area_m2`, numbered again from 0 in
+/// The smallest defect: a square of `side_m` on a side.
+struct LeastDefect {
+    side_m: f64,
+    area_m2: f64,
+}
+
+/// The defects at least as large as `least`, numbered again from 0 in
 /// their order (largest first).
-fn significant(defects: Vec<Defect>, min_area_m2: f64) -> Vec<Defect> {
-    defects.into_iter().filter(|d| d.area_m2 >= min_area_m2).enumerate().map(|(id, d)| Defect { id, ..d }).collect()
+///
+/// A defect must cover the least area and be at least the least side
+/// across (its box's second extent), unless it stands off the other
+/// model by the least side or more (or by the search cap `cap_m`, where
+/// deviations saturate: nothing there). Why: a stereo model blurs an edge
+/// sideways by up to half its matching window, more in one flight than in
+/// the other, so a thin post's face seen edge-on by some views can carry
+/// a layer one or two centimetres proud over its whole height in one
+/// model only: a long strip narrower than the least side and shallower
+/// than it (the chair demo at the standard preset, 2026-12-25: two false
+/// *missing* strips, 0.46 × 0.039 m and 0.18 × 0.046 m at 1.8 and 1.5 cm,
+/// against a least side of 4.9 cm). A thin part that is gone or moved
+/// stands off by more than its width and is kept.
+fn significant(defects: Vec<Defect>, least: &LeastDefect, cap_m: f64) -> Vec<Defect> {
+    let stands_off_m = least.side_m.min(cap_m);
+    defects
+        .into_iter()
+        .filter(|d| d.area_m2 >= least.area_m2)
+        .filter(|d| d.bounding_box.width_m() >= least.side_m || d.max_deviation_m >= stands_off_m)
+        .enumerate()
+        .map(|(id, d)| Defect { id, ..d })
+        .collect()
 }
 
 /// The default weak threshold of the hysteresis growth (see

@@ -291,3 +291,58 @@ fn a_least_defect_side_drops_the_defects_smaller_than_its_square_and_keeps_the_r
         assert!(error.to_string().contains("min_defect_side_m"), "{error}");
     }
 }
+
+/// A 1 × 1 m wall in the plane x = 0 sampled every 5 mm with 2 mm of
+/// noise, and when `strip` is given (width, height, stand-off, metres) a
+/// second layer that far in front of it, centred on the wall: the blurred
+/// edge of a post in one model, or a bar in front of a wall.
+fn wall_with_strip(strip: Option<(f64, f64, f64)>, seed: u64) -> PointCloud {
+    let mut rng = crate::rng::SplitMix64::new(seed);
+    let mut points = Vec::new();
+    let mut sample = |x: f64, y: f64, z: f64| points.push(Point3::new(x, y, z) + rng.gaussian_vector(0.002));
+    let spacing_m = 0.005;
+    let steps = (1.0 / spacing_m) as usize;
+    for i in 0..steps {
+        for j in 0..steps {
+            sample(0.0, i as f64 * spacing_m - 0.5, j as f64 * spacing_m);
+        }
+    }
+    if let Some((width_m, height_m, off_m)) = strip {
+        for i in 0..(width_m / spacing_m) as usize {
+            for j in 0..(height_m / spacing_m) as usize {
+                sample(off_m, i as f64 * spacing_m - width_m / 2.0, 0.5 - height_m / 2.0 + j as f64 * spacing_m);
+            }
+        }
+    }
+    PointCloud::new(points)
+}
+
+#[test]
+fn a_strip_narrower_and_shallower_than_the_least_side_is_no_defect_but_a_wide_one_or_a_thin_part_gone_is() {
+    // The least side of a stereo model's blur (1.5 matching windows).
+    let params = CompareParams { min_defect_side_m: 0.05, ..CompareParams::default() };
+    let current = wall_with_strip(None, 1);
+    let defects_with = |strip: (f64, f64, f64)| {
+        let reference = wall_with_strip(Some(strip), 2);
+        let comparison = compare(&reference, &current, &params).unwrap();
+        assert_eq!(comparison.min_defect_area_m2, 0.05 * 0.05);
+        comparison
+    };
+
+    // A layer 2 cm proud over a strip 3.5 cm wide and 40 cm tall: more
+    // than the least area, but a blurred edge's shape.
+    let blur = defects_with((0.035, 0.4, 0.02));
+    assert!(blur.defects.is_empty(), "{}", describe(&blur));
+    assert!(blur.reference.changed.iter().any(|&c| c), "the strip's points stand over the threshold");
+
+    // The same depth 8 cm wide: a patch wider than the blur.
+    let wide = defects_with((0.08, 0.4, 0.02));
+    assert_eq!(wide.defects.len(), 1, "{}", describe(&wide));
+    assert_eq!(wide.defects[0].kind, DefectKind::Missing);
+
+    // The narrow strip 10 cm off the wall: a bar that is gone.
+    let bar = defects_with((0.035, 0.4, 0.1));
+    assert_eq!(bar.defects.len(), 1, "{}", describe(&bar));
+    assert_eq!(bar.defects[0].kind, DefectKind::Missing);
+    assert!(bar.defects[0].bounding_box.width_m() < 0.05, "{}", describe(&bar));
+}
