@@ -45,7 +45,8 @@ async fn dog_demo() {
     let config = DemoConfig {
         out_dir: out.path().join("dog"),
         time_scale: 5.0,
-        preset: Preset::Fast,
+        // No preset: the dog's own (fast), as `twinspect demo` runs it.
+        preset: None,
         mqtt_url: None,
         image_scale: 0.5,
     };
@@ -67,6 +68,7 @@ async fn dog_demo() {
             "inspect"
         ]
     );
+    assert_eq!(summary.preset, Preset::Fast, "the dog is reconstructed at its own preset");
     assert!(summary.expected_defects >= 1, "{summary:?}");
     assert_eq!(summary.found_defects, summary.expected_defects, "missed: {:?}", summary.defects.missed);
     // The two flights' reconstructions differ with the GNSS noise that

@@ -31,9 +31,9 @@ pub struct DemoArgs {
     /// Output folder: per scene the two captures, their clouds and the report; the store; summary.json.
     #[arg(long, default_value = "out/demo")]
     out: PathBuf,
-    /// Reconstruction quality.
-    #[arg(long, value_enum, default_value_t = Preset::Fast)]
-    preset: Preset,
+    /// Reconstruction quality [default: each scene's own: fast for the tower and the dog, standard for the chair].
+    #[arg(long, value_enum)]
+    preset: Option<Preset>,
     /// The simulator's speed-up over real time (the flights are minutes long at 1).
     #[arg(long, default_value_t = 8.0)]
     time_scale: f64,
@@ -74,7 +74,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         anyhow::bail!("--image-scale {}: expected a factor between 0.25 and 1", args.image_scale);
     }
     let scenes: Vec<&str> = match args.scene.as_str() {
-        "all" => demo::SCENES.iter().map(|(name, _)| *name).collect(),
+        "all" => demo::SCENES.iter().map(|scene| scene.name).collect(),
         one => vec![one],
     };
     prepare_out(&args.out)?;
@@ -129,13 +129,24 @@ fn prepare_out(out: &Path) -> anyhow::Result<()> {
 fn print_table(summaries: &[SceneSummary]) {
     println!();
     println!(
-        "{:<7} {:>9} {:>6} {:>6} {:>10} {:>10} {:>10} {:>10} {:>10} {:>9}",
-        "scene", "expected", "found", "false", "point P", "point R", "defect P", "defect R", "compare s", "total s"
+        "{:<7} {:<9} {:>9} {:>6} {:>6} {:>10} {:>10} {:>10} {:>10} {:>10} {:>9}",
+        "scene",
+        "preset",
+        "expected",
+        "found",
+        "false",
+        "point P",
+        "point R",
+        "defect P",
+        "defect R",
+        "compare s",
+        "total s"
     );
     for s in summaries {
         println!(
-            "{:<7} {:>9} {:>6} {:>6} {:>10.3} {:>10.3} {:>10.3} {:>10.3} {:>10.2} {:>9.0}",
+            "{:<7} {:<9} {:>9} {:>6} {:>6} {:>10.3} {:>10.3} {:>10.3} {:>10.3} {:>10.2} {:>9.0}",
             s.name,
+            s.preset.name(),
             s.expected_defects,
             s.found_defects,
             s.false_defects,

@@ -56,12 +56,33 @@ use twinspect_sim::runner::SimVehicle;
 use twinspect_sim::world::truth::ChangeTruth;
 use twinspect_sim::world::{Scene, Variant};
 
-/// The scenes the demo knows, with their mission specs (embedded, so the
-/// demo runs from any directory).
-pub const SCENES: [(&str, &str); 3] = [
-    ("tower", include_str!("../../missions/sim-tower.toml")),
-    ("dog", include_str!("../../missions/sim-dog.toml")),
-    ("chair", include_str!("../../missions/sim-chair.toml")),
+/// A scene the demo knows.
+#[derive(Debug, Clone, Copy)]
+pub struct DemoScene {
+    /// The simulator's name for it.
+    pub name: &'static str,
+    /// Its mission spec (embedded, so the demo runs from any directory).
+    pub spec_toml: &'static str,
+    /// The reconstruction preset the demo uses unless told one
+    /// ([`DemoConfig::preset`]).
+    pub preset: Preset,
+}
+
+/// The scenes the demo knows.
+///
+/// The chair is reconstructed at the standard preset: its posts are 5 and
+/// 7 cm square, narrower than one and a half of the fast preset's 5 × 5 px
+/// windows at its 13 mm pixel footprint, so both fast models blur around
+/// them by 2–3 cm and the old armrest's ends, 2–3 cm from a post, are lost
+/// in that blur (point recall 0.87–0.89 against the paper's 0.92). At the
+/// standard preset's 6.5 mm it was 0.95–0.97 with no false defect in every
+/// run since the refinement's track completion (README, `demo`). The tower
+/// and the dog have no such part and stay fast (half the reconstruction
+/// time).
+pub const SCENES: [DemoScene; 3] = [
+    DemoScene { name: "tower", spec_toml: include_str!("../../missions/sim-tower.toml"), preset: Preset::Fast },
+    DemoScene { name: "dog", spec_toml: include_str!("../../missions/sim-dog.toml"), preset: Preset::Fast },
+    DemoScene { name: "chair", spec_toml: include_str!("../../missions/sim-chair.toml"), preset: Preset::Standard },
 ];
 
 /// The PX4 parameter baseline the agent checks the simulated vehicle against.
@@ -99,8 +120,8 @@ pub struct DemoConfig {
     pub out_dir: PathBuf,
     /// The simulator's speed-up over real time.
     pub time_scale: f64,
-    /// Reconstruction quality.
-    pub preset: Preset,
+    /// Reconstruction quality; `None`: the scene's own ([`DemoScene::preset`]).
+    pub preset: Option<Preset>,
     /// An MQTT broker the agent reports to, if any.
     pub mqtt_url: Option<String>,
     /// Image size against the scene's camera (1 = as specified; 0.5 = half
@@ -134,6 +155,8 @@ pub struct PhaseTime {
 pub struct SceneSummary {
     /// The scene.
     pub name: String,
+    /// The reconstruction preset both models were made with.
+    pub preset: Preset,
     /// Changes the simulator made.
     pub expected_defects: usize,
     /// Of those, found by a defect.
@@ -272,11 +295,9 @@ pub async fn run_scene(
     narrator: &dyn Narrator,
 ) -> Result<SceneSummary, DemoError> {
     let started = Instant::now();
-    let spec_text = SCENES
-        .iter()
-        .find(|(name, _)| *name == scene)
-        .map(|(_, text)| *text)
-        .ok_or_else(|| DemoError::UnknownScene(scene.to_string()))?;
+    let known =
+        SCENES.iter().find(|known| known.name == scene).ok_or_else(|| DemoError::UnknownScene(scene.to_string()))?;
+    let (spec_text, preset) = (known.spec_toml, config.preset.unwrap_or(known.preset));
     let mut phases = Phases { scene, narrator, list: Vec::new() };
 
     let t = phases.begin("plan");
@@ -287,7 +308,7 @@ pub async fn run_scene(
     let hashes = (format!("{:x}", Sha256::digest(spec_text)), plan_sha256(&plan));
     phases.end("plan", t, format!("{} captures in {} sortie(s)", plan.captures.len(), plan.sorties.len()));
 
-    let flight = Flight { scene, plan: &plan, hashes: &hashes, config };
+    let flight = Flight { scene, plan: &plan, hashes: &hashes, config, preset };
     let reference = flight.capture_and_model(Variant::Reference, &mut phases).await?;
     let (reference_dir, reference_ply) = (&reference.dir, &reference.ply);
 
@@ -357,6 +378,7 @@ pub async fn run_scene(
 
     Ok(SceneSummary {
         name: scene.to_string(),
+        preset,
         expected_defects: scored.expected,
         found_defects: scored.found,
         false_defects: scored.false_defects,
@@ -419,6 +441,8 @@ struct Flight<'a> {
     plan: &'a MissionPlan,
     hashes: &'a (String, String),
     config: &'a DemoConfig,
+    /// The reconstruction preset (the config's, else the scene's).
+    preset: Preset,
 }
 
 impl Flight<'_> {
@@ -443,8 +467,10 @@ impl Flight<'_> {
 
         let t = phases.begin(reconstruct_phase);
         let ply = self.config.out_dir.join(format!("{name}.ply"));
-        let (points, pixel_footprint_m) = reconstruct_to(&dir, &ply, self.config, phases.narrator)?;
-        phases.end(reconstruct_phase, t, format!("{points} points, {:.1} mm per pixel", 1000.0 * pixel_footprint_m));
+        let (points, pixel_footprint_m) = reconstruct_to(&dir, &ply, self.preset, phases.narrator)?;
+        let detail =
+            format!("{points} points, {:.1} mm per pixel ({} preset)", 1000.0 * pixel_footprint_m, self.preset.name());
+        phases.end(reconstruct_phase, t, detail);
         Ok(Modelled { dir, ply })
     }
 }
@@ -588,10 +614,10 @@ fn refine_poses(capture: &Path, narrator: &dyn Narrator) -> Result<String, DemoE
 fn reconstruct_to(
     capture: &Path,
     ply: &Path,
-    config: &DemoConfig,
+    preset: Preset,
     narrator: &dyn Narrator,
 ) -> Result<(usize, f64), DemoError> {
-    let options = ReconstructOptions::new(config.preset, BoundsSource::Auto);
+    let options = ReconstructOptions::new(preset, BoundsSource::Auto);
     let result = tokio::task::block_in_place(|| reconstruct::reconstruct_mvs(capture, &options, narrator.progress()))
         .map_err(|source| DemoError::Reconstruct { path: capture.to_path_buf(), source })?;
     crate::cloud::ply::write(ply, &result.cloud)?;

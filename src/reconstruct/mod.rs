@@ -42,6 +42,15 @@ pub enum Preset {
 }
 
 impl Preset {
+    /// The name `--preset` takes.
+    pub fn name(self) -> &'static str {
+        match self {
+            Preset::Fast => "fast",
+            Preset::Standard => "standard",
+            Preset::High => "high",
+        }
+    }
+
     /// Longest image side, pixels.
     pub fn max_side_px(self) -> u32 {
         match self {
