@@ -277,9 +277,14 @@ fn a_least_defect_side_drops_the_defects_smaller_than_its_square_and_keeps_the_r
     let floored = compare(&pair.reference, &pair.current, &params).unwrap();
     assert_eq!(floored.min_defect_area_m2, side_m * side_m);
     assert_eq!(floored.threshold, default.threshold);
-    let kept: Vec<f64> = floored.defects.iter().map(|d| d.area_m2).collect();
-    assert_eq!(kept.len(), areas.len() - 1, "{}", describe(&floored));
-    assert!(kept.iter().all(|&a| a >= side_m * side_m));
+    assert!(floored.defects.iter().all(|d| d.area_m2 >= side_m * side_m), "{}", describe(&floored));
+    // The smallest (the dent) is gone; the swung hammer (wider than the
+    // side) and the removed arm (narrower, but nothing is left near it)
+    // stay. The added box, 0.53 m wide and 0.42 m proud against a side of
+    // about 0.65 m, goes too: narrower and shallower than the side (the
+    // next test).
+    let kinds: Vec<DefectKind> = floored.defects.iter().map(|d| d.kind).collect();
+    assert_eq!(kinds, [DefectKind::Displaced, DefectKind::Missing], "{}", describe(&floored));
 
     let given = CompareParams { min_defect_side_m: side_m, min_defect_area_m2: Some(0.0), ..CompareParams::default() };
     let explicit = compare(&pair.reference, &pair.current, &given).unwrap();
@@ -333,7 +338,8 @@ fn a_strip_narrower_and_shallower_than_the_least_side_is_no_defect_but_a_wide_on
     // than the least area, but a blurred edge's shape.
     let blur = defects_with((0.035, 0.4, 0.02));
     assert!(blur.defects.is_empty(), "{}", describe(&blur));
-    assert!(blur.reference.changed.iter().any(|&c| c), "the strip's points stand over the threshold");
+    let over = blur.reference.over_threshold.iter().filter(|&&o| o).count();
+    assert!(over > 300, "the strip's points stand over the threshold: {over}");
 
     // The same depth 8 cm wide: a patch wider than the blur.
     let wide = defects_with((0.08, 0.4, 0.02));

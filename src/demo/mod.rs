@@ -75,10 +75,11 @@ pub struct DemoScene {
 /// windows at its 13 mm pixel footprint, so both fast models blur around
 /// them by 2–3 cm and the old armrest's ends, 2–3 cm from a post, are lost
 /// in that blur (point recall 0.87–0.89 against the paper's 0.92). At the
-/// standard preset's 6.5 mm it was 0.95–0.97 with no false defect in every
-/// run since the refinement's track completion (README, `demo`). The tower
-/// and the dog have no such part and stay fast (half the reconstruction
-/// time).
+/// standard preset's 6.5 mm it was 0.95–0.97 in five runs (README, `demo`);
+/// two of them had a false strip on a post's face, a blurred edge in one
+/// model, which the comparison's least side now drops (a defect narrower
+/// than it must stand off by it). The tower and the dog have no such part
+/// and stay fast (half the reconstruction time).
 pub const SCENES: [DemoScene; 3] = [
     DemoScene { name: "tower", spec_toml: include_str!("../../missions/sim-tower.toml"), preset: Preset::Fast },
     DemoScene { name: "dog", spec_toml: include_str!("../../missions/sim-dog.toml"), preset: Preset::Fast },
