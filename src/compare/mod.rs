@@ -457,8 +457,11 @@ pub fn compare(
     let min_defect_area_m2 = params.min_defect_area_m2.unwrap_or_else(|| {
         (params.min_defect_side_thresholds * threshold.normal_m).max(params.min_defect_side_m).powi(2)
     });
-    let least = LeastDefect { side_m: min_defect_area_m2.sqrt(), area_m2: min_defect_area_m2 };
-    let defects = significant(defect::assemble(&ref_side, &cur_side, threshold.gap_m), &least, threshold.search_cap_m);
+    let defects = significant(
+        defect::assemble(&ref_side, &cur_side, threshold.gap_m),
+        min_defect_area_m2,
+        threshold.search_cap_m,
+    );
 
     let mut ref_id = vec![-1i32; ref_pos.len()];
     let mut cur_id = vec![-1i32; cur_pos.len()];
@@ -522,16 +525,10 @@ fn sampled_threshold(
     threshold
 }
 
-/// The smallest defect: a square of `side_m` on a side.
-struct LeastDefect {
-    side_m: f64,
-    area_m2: f64,
-}
-
-/// The defects at least as large as `least`, numbered again from 0 in
-/// their order (largest first).
+/// The defects at least as large as a square of `min_area_m2`, numbered
+/// again from 0 in their order (largest first).
 ///
-/// A defect must cover the least area and be at least the least side
+/// A defect must cover the least area and be at least the square's side
 /// across (its box's second extent), unless it stands off the other
 /// model by the least side or more (or by the search cap `cap_m`, where
 /// deviations saturate: nothing there). Why: a stereo model blurs an edge
@@ -543,12 +540,13 @@ struct LeastDefect {
 /// *missing* strips, 0.46 × 0.039 m and 0.18 × 0.046 m at 1.8 and 1.5 cm,
 /// against a least side of 4.9 cm). A thin part that is gone or moved
 /// stands off by more than its width and is kept.
-fn significant(defects: Vec<Defect>, least: &LeastDefect, cap_m: f64) -> Vec<Defect> {
-    let stands_off_m = least.side_m.min(cap_m);
+fn significant(defects: Vec<Defect>, min_area_m2: f64, cap_m: f64) -> Vec<Defect> {
+    let side_m = min_area_m2.sqrt();
+    let stands_off_m = side_m.min(cap_m);
     defects
         .into_iter()
-        .filter(|d| d.area_m2 >= least.area_m2)
-        .filter(|d| d.bounding_box.width_m() >= least.side_m || d.max_deviation_m >= stands_off_m)
+        .filter(|d| d.area_m2 >= min_area_m2)
+        .filter(|d| d.bounding_box.width_m() >= side_m || d.max_deviation_m >= stands_off_m)
         .enumerate()
         .map(|(id, d)| Defect { id, ..d })
         .collect()
