@@ -15,7 +15,9 @@
 //! `best_of` neighbours — a part hidden in one neighbour does not veto a
 //! depth the others agree on. The best plane is refined to sub-plane depth
 //! by a parabola through its score and its two neighbours' (in inverse
-//! depth, or in height), and kept when the score and the reference's own
+//! depth, or in height), then, unless `refine_passes` is 0, given a slant
+//! of its own by PatchMatch-style propagation and refinement
+//! ([`super::slant`]), and kept when the score and the reference's own
 //! texture are high enough to mean anything.
 //!
 //! Views run in parallel (rayon), each one single-threaded: a capture has
@@ -27,6 +29,7 @@ use rayon::prelude::*;
 use super::Progress;
 use super::bounds::Bounds;
 use super::input::View;
+use super::slant;
 
 /// Plane-sweep settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -52,6 +55,8 @@ pub struct MvsParams {
     /// volume's height in views that look down by at least
     /// [`GROUND_SWEEP_MIN_PITCH_DEG`]; 0 = none.
     pub ground_planes: usize,
+    /// Passes of slanted-plane refinement after the sweep ([`super::slant`]); 0 = none.
+    pub refine_passes: usize,
 }
 
 impl MvsParams {
@@ -69,7 +74,12 @@ impl Default for MvsParams {
             best_of: 2,
             window_radius: 2,
             min_score: 0.4,
-            min_texture: 0.01,
+            // Not 0.01 (2.5 grey levels): the simulator's dog, at 320 × 240,
+            // has faces whose 5 × 5 windows vary less than that, and 14 % of
+            // the pixels on them had no depth; at 0.003 2 % have none, and
+            // the benchmark's recall rose from 0.904 to 0.957 with precision
+            // level (0.993). Below 0.003 nothing more is found.
+            min_texture: 0.003,
             // Not 4°: a depth's error per pixel of disparity is z²/(f·B), and
             // a pair 7–8° apart (the chair's four nadir cap views, 0.45 m
             // apart at 3.3 m) puts it at seven pixel footprints. Those views,
@@ -80,6 +90,7 @@ impl Default for MvsParams {
             min_angle_deg: 10.0,
             max_angle_deg: 40.0,
             ground_planes: 48,
+            refine_passes: 2,
         }
     }
 }
@@ -313,6 +324,9 @@ pub fn depth_map(views: &[View], r: usize, bounds: &Bounds, params: &MvsParams) 
         }
     }
 
+    // Per pixel, the best plane (`m`, inverse depth m · x) and its score.
+    let mut planes: Vec<Option<Vector3<f64>>> = vec![None; pixels];
+    let mut best_scores = vec![f32::NEG_INFINITY; pixels];
     for index in 0..pixels {
         let (mut best_k, mut best) = (0, f32::NEG_INFINITY);
         for k in 0..total_planes {
@@ -325,7 +339,7 @@ pub fn depth_map(views: &[View], r: usize, bounds: &Bounds, params: &MvsParams) 
         // A best plane at the end of its family's range is where the
         // surface left the range, not where it is.
         let (family, step_k) = (&families[sweep[best_k].0], sweep[best_k].1);
-        if best < params.min_score || step_k == 0 || step_k + 1 == family.planes() {
+        if !best.is_finite() || step_k == 0 || step_k + 1 == family.planes() {
             continue;
         }
         let (before, after) = (volume[(best_k - 1) * pixels + index], volume[(best_k + 1) * pixels + index]);
@@ -335,9 +349,24 @@ pub fn depth_map(views: &[View], r: usize, bounds: &Bounds, params: &MvsParams) 
         } else {
             0.0
         };
+        planes[index] = Some(family.plane(step_k as f64 + f64::from(shift)));
+        best_scores[index] = best;
+    }
+    drop(volume);
+    if params.refine_passes > 0 {
+        let reference = slant::Reference { view: reference, x0, y0, width: w, height: h, mean: &mean_i, std: &std_i };
+        let warps: Vec<slant::Warp> =
+            neighbours.iter().zip(&warps).map(|(&n, (a, b))| slant::Warp { view: &views[n], a: *a, b: *b }).collect();
+        slant::refine(&reference, &warps, params, &mut planes, &mut best_scores);
+    }
+    for index in 0..pixels {
+        let (Some(m), best) = (planes[index], best_scores[index]) else { continue };
+        if best < params.min_score {
+            continue;
+        }
         let (x, y) = (x0 + index % w, y0 + index / w);
         let pixel = Vector3::new(x as f64 + 0.5, y as f64 + 0.5, 1.0);
-        let inverse_depth = family.plane(step_k as f64 + f64::from(shift)).dot(&pixel);
+        let inverse_depth = m.dot(&pixel);
         if inverse_depth <= 0.0 {
             continue;
         }
