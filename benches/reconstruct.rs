@@ -5,8 +5,10 @@
 //! diagonal (accuracy and completeness) and the F-score at 1 % of it.
 //!
 //! `cargo bench --bench reconstruct [-- --backend mvs|field|hybrid|both|all --views N --width W --height H
-//! --scenes tower,dog,chair] [--neighbours N --planes N --best-of N --ground-planes N]` (the last four
-//! override the standard preset's plane sweep; `--ground-planes 0` sweeps fronto-parallel planes only) [--points N --iterations A,B,C | --stages F:N,F:N,…]` (the
+//! --scenes tower,dog,chair] [--neighbours N --planes N --best-of N --ground-planes N --refine N
+//! --min-texture T]` (these override the standard preset's plane sweep; `--ground-planes 0` sweeps
+//! fronto-parallel planes only, `--refine 0` leaves the slanted-plane refinement out)
+//! [--points N --iterations A,B,C | --stages F:N,F:N,…]` (the
 //! field's final lattice and its stages' steps, or the stages themselves). The field's PSNR is on the held-out tenth of the views.
 //!
 //! Figures are wall-clock on this machine, printed, not asserted; peak
@@ -80,6 +82,12 @@ fn main() -> Result<(), Box<dyn Error>> {
         }
         if let Some(n) = argument("--ground-planes") {
             options.mvs.ground_planes = n.parse()?;
+        }
+        if let Some(n) = argument("--refine") {
+            options.mvs.refine_passes = n.parse()?;
+        }
+        if let Some(t) = argument("--min-texture") {
+            options.mvs.min_texture = t.parse()?;
         }
         let (result, psnr): (Reconstruction, Option<f64>) = if backend != "mvs" {
             let mut params = if backend == "hybrid" {
