@@ -78,18 +78,12 @@ impl Preset {
             // shallower than the truth's least change (1 % of the diagonal,
             // 10.9 cm; their deviations' median 5–7 cm), so the point
             // precision fell to 0.940 (0.967 without).
-            // The demo's figures (README) were measured with the texture
-            // floor at 0.01 and no slanted-plane refinement; the tower's
-            // point precision sits on its target, so these stay until a demo
-            // run measures the change.
-            Preset::Fast => MvsParams {
-                depth_planes: 96,
-                window_radius: 2,
-                ground_planes: 0,
-                refine_passes: 0,
-                min_texture: 0.01,
-                ..base
-            },
+            // No slanted-plane refinement: the demo's tower and dog figures
+            // (README) were measured without it, and the tower's point
+            // precision sits on its target.
+            Preset::Fast => {
+                MvsParams { depth_planes: 96, window_radius: 2, ground_planes: 0, refine_passes: 0, ..base }
+            }
             Preset::Standard => base,
             Preset::High => MvsParams { depth_planes: 160, neighbours: 6, best_of: 3, ..base },
         }

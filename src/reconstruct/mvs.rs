@@ -74,12 +74,16 @@ impl Default for MvsParams {
             best_of: 2,
             window_radius: 2,
             min_score: 0.4,
-            // Not 0.01 (2.5 grey levels): the simulator's dog, at 320 × 240,
-            // has faces whose 5 × 5 windows vary less than that, and 14 % of
-            // the pixels on them had no depth; at 0.003 2 % have none, and
-            // the benchmark's recall rose from 0.904 to 0.957 with precision
-            // level (0.993). Below 0.003 nothing more is found.
-            min_texture: 0.003,
+            // 0.003 (under one grey level) found most of what the benchmark's
+            // dog misses: 14 % of the pixels on faces its 5 × 5 windows see
+            // whole had no depth at 0.01, 2 % at 0.003, and its recall rose
+            // from 0.894 to 0.950 with precision level (README). But in the
+            // demo (2026-12-25) the chair's models grew from 0.79 to 1.15 M
+            // points, the compare took 4.2 s (the target is 3 s) and a false
+            // *added* patch 0.35 m across appeared under the seat, where the
+            // shaded low-contrast faces the lower floor lets in disagree
+            // between flights. `--min-texture` in the benchmark tries it.
+            min_texture: 0.01,
             // Not 4°: a depth's error per pixel of disparity is z²/(f·B), and
             // a pair 7–8° apart (the chair's four nadir cap views, 0.45 m
             // apart at 3.3 m) puts it at seven pixel footprints. Those views,

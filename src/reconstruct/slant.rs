@@ -9,13 +9,18 @@
 //! on faces slanted 45–70° from the ray were more than 0.5 % off, against
 //! a third of those facing the camera. Here every pixel carries a plane of
 //! its own (depth and normal, as `m` with inverse depth `m · x` at pixel
-//! `x`) and tries a few others in raster passes that alternate direction:
-//! the plane fitted to its neighbourhood's depths (which carries the
-//! face's slant), its already-visited neighbours' planes (which spread a
-//! good plane along a face), and its own plane shifted a fraction of a
-//! sweep step in depth. Pixels the sweep left without a plane stay so. The cost is the
-//! sweep's own, the mean NCC of the best neighbours over the window, so
-//! a plane is only replaced by one the images agree with better.
+//! `x`) and, in raster passes that alternate direction, tries two kinds of
+//! others: the plane fitted to its neighbourhood's depths (which carries
+//! the face's slant) and its already-visited neighbours' planes (which
+//! spread a good plane along a face). The cost is the sweep's own, the
+//! mean NCC of the best neighbours over the window, so a plane is only
+//! replaced by one the images agree with better. Pixels the sweep left
+//! without a plane stay so.
+//!
+//! Shifting a pixel's own plane by ±0.2 % in depth as well (a fifth of a
+//! sweep step) moved the benchmark's accuracy by 0.005 % (dog 0.247 →
+//! 0.242 % at a texture floor of 0.003) for 40 % more of the refinement's
+//! time, so it is not tried.
 
 use nalgebra::{Matrix3, Vector3};
 
@@ -52,10 +57,6 @@ pub(crate) struct Reference<'a> {
     pub std: &'a [f32],
 }
 
-/// The depth shifts tried about a pixel's own plane, as fractions of its
-/// inverse depth (a sweep step is about 1 % of it in the benchmark).
-const INVERSE_DEPTH_SHIFTS: [f64; 2] = [-0.002, 0.002];
-
 /// The neighbourhood radius of the plane fit, pixels.
 const FIT_RADIUS_PX: isize = 3;
 
@@ -69,7 +70,7 @@ pub(crate) fn refine(
     scores: &mut [f32],
 ) {
     let (w, h) = (reference.width, reference.height);
-    let mut candidates: Vec<Vector3<f64>> = Vec::with_capacity(6);
+    let mut candidates: Vec<Vector3<f64>> = Vec::with_capacity(3);
     for pass in 0..params.refine_passes {
         let forward = pass % 2 == 0;
         for step_y in 0..h {
@@ -80,7 +81,8 @@ pub(crate) fn refine(
                 // Only pixels the sweep gave a plane: filling the others by
                 // propagation fattened the tower's thin members (the
                 // benchmark's accuracy 0.365 % without filling, 0.415 %
-                // with; the dog 0.242 / 0.248 %) and cost half as much again.
+                // with; the dog 0.242 / 0.248 %; both at a texture floor of
+                // 0.003) and cost half as much again.
                 let Some(own) = planes[index] else { continue };
                 if reference.std[index] < params.min_texture {
                     continue;
@@ -99,7 +101,6 @@ pub(crate) fn refine(
                     candidates.extend(planes[by * w + x]);
                 }
                 candidates.extend(fitted_plane(reference, planes, x, y, &own));
-                candidates.extend(INVERSE_DEPTH_SHIFTS.iter().map(|s| own * (1.0 + s)));
                 for &m in &candidates {
                     // Propagation copies planes: a neighbour's is often the
                     // pixel's own, already scored.
