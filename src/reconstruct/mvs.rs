@@ -207,6 +207,35 @@ pub(crate) fn bilinear(image: &[f32], width: usize, height: usize, x: f32, y: f3
     Some(top * (1.0 - fy) + bottom * fy)
 }
 
+/// The NCC of a window with the reference from the neighbour's sums over
+/// it (`Σj`, `Σj²`, `Σij`) and the reference's mean and deviation there;
+/// `None` where either side is flat.
+pub(crate) fn ncc_from_sums(sum_j: f32, sum_jj: f32, sum_ij: f32, mean_i: f32, std_i: f32, window: f32) -> Option<f32> {
+    let mean_j = sum_j / window;
+    let var_j = (sum_jj / window - mean_j * mean_j).max(0.0);
+    let covariance = sum_ij / window - mean_i * mean_j;
+    let denominator = std_i * var_j.sqrt();
+    (denominator > 1e-6).then(|| covariance / denominator)
+}
+
+/// The mean of the best `top.len()` of `scores` (`top` is scratch), `-∞`
+/// where fewer of them are finite.
+pub(crate) fn mean_of_best(scores: impl Iterator<Item = f32>, top: &mut [f32]) -> f32 {
+    top.iter_mut().for_each(|t| *t = f32::NEG_INFINITY);
+    for mut v in scores {
+        // Insertion into the descending top list.
+        for t in top.iter_mut() {
+            if v > *t {
+                std::mem::swap(&mut v, t);
+            }
+        }
+    }
+    match top.last() {
+        Some(last) if last.is_finite() => top.iter().sum::<f32>() / top.len() as f32,
+        _ => f32::NEG_INFINITY,
+    }
+}
+
 /// The depth map of view `r`.
 pub fn depth_map(views: &[View], r: usize, bounds: &Bounds, params: &MvsParams) -> DepthMap {
     let reference = &views[r];
@@ -301,11 +330,8 @@ pub fn depth_map(views: &[View], r: usize, bounds: &Bounds, params: &MvsParams) 
                 out[index] = if !inside[index] || std_i[index] < params.min_texture {
                     f32::NEG_INFINITY
                 } else {
-                    let mean_j = sum_j[index] / window;
-                    let var_j = (sum_jj[index] / window - mean_j * mean_j).max(0.0);
-                    let covariance = sum_ij[index] / window - mean_i[index] * mean_j;
-                    let denominator = std_i[index] * var_j.sqrt();
-                    if denominator > 1e-6 { covariance / denominator } else { f32::NEG_INFINITY }
+                    ncc_from_sums(sum_j[index], sum_jj[index], sum_ij[index], mean_i[index], std_i[index], window)
+                        .unwrap_or(f32::NEG_INFINITY)
                 };
             }
         }
@@ -313,18 +339,7 @@ pub fn depth_map(views: &[View], r: usize, bounds: &Bounds, params: &MvsParams) 
         let best_of = params.best_of.clamp(1, neighbours.len());
         let mut top = vec![f32::NEG_INFINITY; best_of];
         for (index, slot) in plane.iter_mut().enumerate() {
-            top.iter_mut().for_each(|t| *t = f32::NEG_INFINITY);
-            for s in &scores {
-                // Insertion into the descending top list.
-                let mut v = s[index];
-                for t in top.iter_mut() {
-                    if v > *t {
-                        std::mem::swap(&mut v, t);
-                    }
-                }
-            }
-            *slot =
-                if top[best_of - 1].is_finite() { top.iter().sum::<f32>() / best_of as f32 } else { f32::NEG_INFINITY };
+            *slot = mean_of_best(scores.iter().map(|s| s[index]), &mut top);
         }
     }
 

@@ -25,7 +25,7 @@
 use nalgebra::{Matrix3, Vector3};
 
 use super::input::View;
-use super::mvs::{MvsParams, bilinear};
+use super::mvs::{MvsParams, bilinear, mean_of_best, ncc_from_sums};
 
 /// One neighbour's plane-homography terms: `H(m) = a + b mᵀ` maps a
 /// reference pixel onto the neighbour for the plane `m`.
@@ -163,14 +163,7 @@ fn fitted_plane(
 /// The sweep's cost for plane `m` at crop pixel `(x, y)`: the mean NCC of
 /// the best `best_of` neighbours over the window, `-∞` where fewer than
 /// that see the whole window.
-pub(crate) fn plane_score(
-    reference: &Reference,
-    warps: &[Warp],
-    params: &MvsParams,
-    x: usize,
-    y: usize,
-    m: &Vector3<f64>,
-) -> f32 {
+fn plane_score(reference: &Reference, warps: &[Warp], params: &MvsParams, x: usize, y: usize, m: &Vector3<f64>) -> f32 {
     let r = params.window_radius as isize;
     let (w, h) = (reference.width as isize, reference.height as isize);
     let index = y * reference.width + x;
@@ -183,9 +176,7 @@ pub(crate) fn plane_score(
     let window = params.window_px().pow(2) as f32;
     let margin = params.window_px() as f32;
     let (mean_i, std_i) = (reference.mean[index], reference.std[index]);
-    let best_of = params.best_of.clamp(1, warps.len().max(1));
-    let mut top = [f32::NEG_INFINITY; 8];
-    let top = &mut top[..best_of.min(8)];
+    let mut ncc = Vec::with_capacity(warps.len());
     for warp in warps {
         let neighbour = warp.view;
         let (nw, nh) = (neighbour.camera.width_px as usize, neighbour.camera.height_px as usize);
@@ -219,20 +210,10 @@ pub(crate) fn plane_score(
                 sum_ij += value * i;
             }
         }
-        let mean_j = sum_j / window;
-        let var_j = (sum_jj / window - mean_j * mean_j).max(0.0);
-        let denominator = std_i * var_j.sqrt();
-        if denominator <= 1e-6 {
-            continue;
-        }
-        let mut v = (sum_ij / window - mean_i * mean_j) / denominator;
-        for t in top.iter_mut() {
-            if v > *t {
-                std::mem::swap(&mut v, t);
-            }
-        }
+        ncc.extend(ncc_from_sums(sum_j, sum_jj, sum_ij, mean_i, std_i, window));
     }
-    if top[top.len() - 1].is_finite() { top.iter().sum::<f32>() / top.len() as f32 } else { f32::NEG_INFINITY }
+    let mut top = vec![f32::NEG_INFINITY; params.best_of.clamp(1, warps.len().max(1))];
+    mean_of_best(ncc.into_iter(), &mut top)
 }
 
 #[cfg(test)]
