@@ -6,10 +6,12 @@
 //!
 //! `cargo bench --bench reconstruct [-- --backend mvs|field|hybrid|both|all --views N --width W --height H
 //! --scenes tower,dog,chair] [--neighbours N --planes N --best-of N --ground-planes N --refine N
-//! --min-texture T]` (these override the standard preset's plane sweep; `--ground-planes 0` sweeps
-//! fronto-parallel planes only, `--refine 0` leaves the slanted-plane refinement out)
+//! --min-texture T --support-sigma S]` (these override the standard preset's plane sweep;
+//! `--ground-planes 0` sweeps fronto-parallel planes only, `--refine 0` leaves the slanted-plane
+//! refinement out, `--support-sigma inf` gives it a plain window)
 //! [--points N --iterations A,B,C | --stages F:N,F:N,…]` (the
-//! field's final lattice and its stages' steps, or the stages themselves). The field's PSNR is on the held-out tenth of the views.
+//! field's final lattice and its stages' steps, or the stages themselves) [--keep DIR] (the field's
+//! outputs, its cloud and the held-out frames, per scene). The field's PSNR is on the held-out tenth of the views.
 //!
 //! Figures are wall-clock on this machine, printed, not asserted; peak
 //! memory is the process's high-water mark after each scene.
@@ -89,6 +91,10 @@ fn main() -> Result<(), Box<dyn Error>> {
         if let Some(t) = argument("--min-texture") {
             options.mvs.min_texture = t.parse()?;
         }
+        if let Some(s) = argument("--support-sigma") {
+            // "inf" for a plain window.
+            options.mvs.support_sigma = s.parse()?;
+        }
         let (result, psnr): (Reconstruction, Option<f64>) = if backend != "mvs" {
             let mut params = if backend == "hybrid" {
                 FieldParams::hybrid_for_preset(Preset::Standard)
@@ -128,6 +134,12 @@ fn main() -> Result<(), Box<dyn Error>> {
                 let keep = std::path::Path::new(&keep).join(name);
                 twinspect::reconstruct::field::output::write(&keep, &field)?;
                 twinspect::cloud::ply::write(&keep.join("cloud.ply"), &field.reconstruction.cloud)?;
+                // The held-out frames themselves, beside their renders.
+                std::fs::create_dir_all(keep.join("truth"))?;
+                for heldout in &field.heldout {
+                    let image = dir.path().join(&heldout.file_path);
+                    std::fs::copy(&image, keep.join("truth").join(image.file_name().unwrap_or_default()))?;
+                }
             }
             let psnr = field.mean_psnr_db();
             eprintln!(

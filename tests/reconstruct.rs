@@ -58,9 +58,9 @@ fn multi_view_stereo_of_the_tower_lies_on_the_truth_mesh_and_covers_what_the_cam
     );
     assert!(result.cloud.normals.is_some() && result.cloud.colors.is_some());
     // At 240 × 180 px the lattice's members are 1–3 px wide; these bounds
-    // sit under what this capture gives (accuracy 0.39 %, F 0.92; 0.55 %
-    // without the ground-parallel planes), and the
-    // issue's targets are measured by benches/reconstruct.rs at 320 × 240.
+    // sit under what this capture gives (accuracy 0.27 %, F 0.90; with a
+    // plain matching window 0.38 %, F 0.91), and the targets are
+    // measured by benches/reconstruct.rs at 320 × 240.
     assert!(score.accuracy_mean_m <= 0.007 * diagonal_m, "{score:?}");
     assert!(score.f_score >= 0.88, "{score:?}");
 
@@ -88,6 +88,9 @@ fn planes_parallel_to_the_ground_bring_the_towers_cloud_closer_to_the_truth_than
     let accuracy_percent = |ground_planes: usize| {
         let mut options = ReconstructOptions::new(Preset::Standard, BoundsSource::Given(bounds));
         options.mvs.ground_planes = ground_planes;
+        // The sweep alone: the slanted-plane refinement after it finds much
+        // of what the ground planes do (0.257 % against 0.283 % with it).
+        options.mvs.refine_passes = 0;
         let result = reconstruct::reconstruct_mvs(dir.path(), &options, &reconstruct::Silent).unwrap();
         let score = evaluate::score(&result.cloud.positions, &truth, 0.01 * diagonal_m).unwrap();
         (100.0 * score.accuracy_mean_m / diagonal_m, score.f_score)

@@ -81,11 +81,18 @@ impl Preset {
             // No slanted-plane refinement: the demo's tower and dog figures
             // (README) were measured without it, and the tower's point
             // precision sits on its target.
-            Preset::Fast => {
-                MvsParams { depth_planes: 96, window_radius: 2, ground_planes: 0, refine_passes: 0, ..base }
-            }
+            // Nor the lower texture floor, which the refinement's edge-aware
+            // windows keep from adding false surface.
+            Preset::Fast => MvsParams {
+                depth_planes: 96,
+                window_radius: 2,
+                ground_planes: 0,
+                refine_passes: 0,
+                min_texture: 0.01,
+                ..base
+            },
             Preset::Standard => base,
-            Preset::High => MvsParams { depth_planes: 160, neighbours: 6, best_of: 3, ..base },
+            Preset::High => MvsParams { depth_planes: 160, ground_planes: 48, neighbours: 6, best_of: 3, ..base },
         }
     }
 }

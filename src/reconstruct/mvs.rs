@@ -57,6 +57,10 @@ pub struct MvsParams {
     pub ground_planes: usize,
     /// Passes of slanted-plane refinement after the sweep ([`super::slant`]); 0 = none.
     pub refine_passes: usize,
+    /// The refinement's window weighs a pixel by how like the centre's its
+    /// luminance (0–1) is: by e^-½ at this difference (bilateral support
+    /// weights); infinite = every pixel alike.
+    pub support_sigma: f32,
 }
 
 impl MvsParams {
@@ -69,21 +73,24 @@ impl MvsParams {
 impl Default for MvsParams {
     fn default() -> Self {
         MvsParams {
-            depth_planes: 96,
+            // 64 and 32, not 96 and 48: with the refinement after it the
+            // sweep only has to land near a face, and the benchmark's
+            // accuracy and F-score stayed within 0.004 % and 0.001
+            // (dog 0.202 / 0.206 %, tower 0.275 / 0.276 %) for a third less
+            // time (2026-12-25).
+            depth_planes: 64,
             neighbours: 4,
             best_of: 2,
             window_radius: 2,
             min_score: 0.4,
-            // 0.003 (under one grey level) found most of what the benchmark's
-            // dog misses: 14 % of the pixels on faces its 5 × 5 windows see
-            // whole had no depth at 0.01, 2 % at 0.003, and its recall rose
-            // from 0.894 to 0.950 with precision level (README). But in the
-            // demo (2026-12-25) the chair's models grew from 0.79 to 1.15 M
-            // points, the compare took 4.2 s (the target is 3 s) and a false
-            // *added* patch 0.35 m across appeared under the seat, where the
-            // shaded low-contrast faces the lower floor lets in disagree
-            // between flights. `--min-texture` in the benchmark tries it.
-            min_texture: 0.01,
+            // 0.003, under one grey level: on smooth textures (the dog's
+            // body) a 5 × 5 window rarely varies more, and at 0.01 14 % of
+            // the dog's pixels on faces its windows see whole had no depth
+            // (the benchmark's recall 0.898 against 0.950 at 0.003). Without
+            // edge-aware windows the demo's chair at 0.003 (2026-12-25) grew
+            // from 0.79 to 1.15 M points and had a false *added* patch
+            // under the seat; the chair demo with them is in README.
+            min_texture: 0.003,
             // Not 4°: a depth's error per pixel of disparity is z²/(f·B), and
             // a pair 7–8° apart (the chair's four nadir cap views, 0.45 m
             // apart at 3.3 m) puts it at seven pixel footprints. Those views,
@@ -93,8 +100,14 @@ impl Default for MvsParams {
             // or better (0.538/0.304/0.326 % → 0.536/0.300/0.320 %).
             min_angle_deg: 10.0,
             max_angle_deg: 40.0,
-            ground_planes: 48,
+            ground_planes: 32,
             refine_passes: 2,
+            // The benchmark (2026-12-25, texture floor 0.003, 64 + 32 planes)
+            // at 0.05 against a plain window: tower accuracy 0.275 % against
+            // 0.366 %, F 0.989 against 0.979; dog 0.202 % against 0.254 %.
+            // 0.1 and 0.2 fell between. Smaller keeps the window on the
+            // centre's side of a depth edge, and of a texture edge too.
+            support_sigma: 0.05,
         }
     }
 }
@@ -165,6 +178,9 @@ fn depth_range(view: &View, bounds: &Bounds) -> Option<(f64, f64)> {
 fn box_filter(input: &[f32], width: usize, height: usize, radius: usize, scratch: &mut Vec<f32>, out: &mut Vec<f32>) {
     scratch.resize(input.len(), 0.0);
     out.resize(input.len(), 0.0);
+    if width == 0 || height == 0 {
+        return;
+    }
     let r = radius as isize;
     for y in 0..height {
         let row = &input[y * width..(y + 1) * width];
@@ -179,16 +195,24 @@ fn box_filter(input: &[f32], width: usize, height: usize, radius: usize, scratch
             sum += row[entering] - row[leaving];
         }
     }
-    for x in 0..width {
-        let mut sum = 0.0f32;
-        for dy in -r..=r {
-            sum += scratch[dy.clamp(0, height as isize - 1) as usize * width + x];
-        }
-        for y in 0..height {
-            out[y * width + x] = sum;
-            let leaving = (y as isize - r).clamp(0, height as isize - 1) as usize;
-            let entering = (y as isize + r + 1).clamp(0, height as isize - 1) as usize;
-            sum += scratch[entering * width + x] - scratch[leaving * width + x];
+    // Vertically a row at a time, every column's running sum at once (in
+    // the same order of additions as one column at a time, so the sums
+    // are the same; the strided walk down each column cost a fifth of the
+    // sweep).
+    let row = |y: isize| y.clamp(0, height as isize - 1) as usize * width;
+    let first = &mut out[..width];
+    first.iter_mut().for_each(|v| *v = 0.0);
+    for dy in -r..=r {
+        let from = &scratch[row(dy)..row(dy) + width];
+        first.iter_mut().zip(from).for_each(|(v, s)| *v += s);
+    }
+    for y in 1..height {
+        let (done, rest) = out.split_at_mut(y * width);
+        let previous = &done[(y - 1) * width..];
+        let (leaving, entering) = (row(y as isize - 1 - r), row(y as isize + r));
+        let (leaving, entering) = (&scratch[leaving..leaving + width], &scratch[entering..entering + width]);
+        for x in 0..width {
+            rest[x] = previous[x] + (entering[x] - leaving[x]);
         }
     }
 }
@@ -281,7 +305,14 @@ pub fn depth_map(views: &[View], r: usize, bounds: &Bounds, params: &MvsParams) 
     let total_planes = sweep.len();
 
     let pixels = w * h;
-    let mut volume = vec![f32::NEG_INFINITY; total_planes * pixels];
+    // Per pixel, the best plane so far and the scores of the planes either
+    // side of it (for the parabola), kept as the sweep goes: a cost volume
+    // of every plane, searched pixel by pixel afterwards, walked memory a
+    // plane apart.
+    let mut best = vec![f32::NEG_INFINITY; pixels];
+    let mut best_k = vec![0usize; pixels];
+    let (mut before, mut after) = (vec![f32::NEG_INFINITY; pixels], vec![f32::NEG_INFINITY; pixels]);
+    let (mut previous, mut current) = (vec![f32::NEG_INFINITY; pixels], vec![f32::NEG_INFINITY; pixels]);
     let mut scores = vec![vec![f32::NEG_INFINITY; pixels]; neighbours.len()];
     let (mut j, mut jj, mut ij) = (vec![0.0f32; pixels], vec![0.0f32; pixels], vec![0.0f32; pixels]);
     let mut inside = vec![false; pixels];
@@ -298,17 +329,22 @@ pub fn depth_map(views: &[View], r: usize, bounds: &Bounds, params: &MvsParams) 
             let neighbour = &views[n];
             let (nw, nh) = (neighbour.camera.width_px as usize, neighbour.camera.height_px as usize);
             let homography = a + b * m.transpose();
-            let step = homography.column(0).into_owned();
+            // Along a row in single precision (a row's start in double): the
+            // warp's cost is per pixel, and f32 keeps the sample position
+            // within 10⁻⁴ px on images of a few thousand pixels.
+            let step: Vector3<f32> = homography.column(0).into_owned().cast();
+            let m_x = m.x as f32;
             for y in 0..h {
                 let pixel = Vector3::new(x0 as f64 + 0.5, (y0 + y) as f64 + 0.5, 1.0);
-                let row_start = homography * pixel;
-                let row_inverse_depth = m.dot(&pixel);
+                let row_start: Vector3<f32> = (homography * pixel).cast();
+                let row_inverse_depth = m.dot(&pixel) as f32;
                 for x in 0..w {
-                    let q = row_start + step * x as f64;
+                    let q = row_start + step * x as f32;
                     let index = y * w + x;
                     // In front of the reference (m · x > 0) and of the neighbour.
-                    let (sx, sy) = if q.z > 1e-9 && row_inverse_depth + m.x * x as f64 > 0.0 {
-                        ((q.x / q.z - 0.5) as f32, (q.y / q.z - 0.5) as f32)
+                    let (sx, sy) = if q.z > 1e-9 && row_inverse_depth + m_x * x as f32 > 0.0 {
+                        let inverse_z = 1.0 / q.z;
+                        (q.x * inverse_z - 0.5, q.y * inverse_z - 0.5)
                     } else {
                         (-1e9, -1e9)
                     };
@@ -335,33 +371,33 @@ pub fn depth_map(views: &[View], r: usize, bounds: &Bounds, params: &MvsParams) 
                 };
             }
         }
-        let plane = &mut volume[k * pixels..(k + 1) * pixels];
         let best_of = params.best_of.clamp(1, neighbours.len());
         let mut top = vec![f32::NEG_INFINITY; best_of];
-        for (index, slot) in plane.iter_mut().enumerate() {
+        for (index, slot) in current.iter_mut().enumerate() {
             *slot = mean_of_best(scores.iter().map(|s| s[index]), &mut top);
         }
+        for index in 0..pixels {
+            let v = current[index];
+            if v > best[index] {
+                (best[index], best_k[index], before[index]) = (v, k, previous[index]);
+            } else if best_k[index] + 1 == k {
+                after[index] = v;
+            }
+        }
+        std::mem::swap(&mut previous, &mut current);
     }
 
     // Per pixel, the best plane (`m`, inverse depth m · x) and its score.
     let mut planes: Vec<Option<Vector3<f64>>> = vec![None; pixels];
     let mut best_scores = vec![f32::NEG_INFINITY; pixels];
     for index in 0..pixels {
-        let (mut best_k, mut best) = (0, f32::NEG_INFINITY);
-        for k in 0..total_planes {
-            let v = volume[k * pixels + index];
-            if v > best {
-                best = v;
-                best_k = k;
-            }
-        }
+        let (best_k, best, before, after) = (best_k[index], best[index], before[index], after[index]);
         // A best plane at the end of its family's range is where the
         // surface left the range, not where it is.
         let (family, step_k) = (&families[sweep[best_k].0], sweep[best_k].1);
         if !best.is_finite() || step_k == 0 || step_k + 1 == family.planes() {
             continue;
         }
-        let (before, after) = (volume[(best_k - 1) * pixels + index], volume[(best_k + 1) * pixels + index]);
         let shift = if before.is_finite() && after.is_finite() {
             let curvature = before - 2.0 * best + after;
             if curvature < 0.0 { (0.5 * (before - after) / curvature).clamp(-0.5, 0.5) } else { 0.0 }
@@ -371,9 +407,8 @@ pub fn depth_map(views: &[View], r: usize, bounds: &Bounds, params: &MvsParams) 
         planes[index] = Some(family.plane(step_k as f64 + f64::from(shift)));
         best_scores[index] = best;
     }
-    drop(volume);
     if params.refine_passes > 0 {
-        let reference = slant::Reference { view: reference, x0, y0, width: w, height: h, mean: &mean_i, std: &std_i };
+        let reference = slant::Reference { view: reference, x0, y0, width: w, height: h, std: &std_i };
         let warps: Vec<slant::Warp> =
             neighbours.iter().zip(&warps).map(|(&n, (a, b))| slant::Warp { view: &views[n], a: *a, b: *b }).collect();
         slant::refine(&reference, &warps, params, &mut planes, &mut best_scores);

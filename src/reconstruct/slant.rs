@@ -12,10 +12,13 @@
 //! `x`) and, in raster passes that alternate direction, tries two kinds of
 //! others: the plane fitted to its neighbourhood's depths (which carries
 //! the face's slant) and its already-visited neighbours' planes (which
-//! spread a good plane along a face). The cost is the sweep's own, the
-//! mean NCC of the best neighbours over the window, so a plane is only
-//! replaced by one the images agree with better. Pixels the sweep left
-//! without a plane stay so.
+//! spread a good plane along a face). The cost is the sweep's, the mean
+//! NCC of the best neighbours over the window, but edge-aware: each window
+//! pixel weighs by how like the centre's its luminance is ([`Support`]), so
+//! at a depth edge the window matches the side its centre is on instead of
+//! fattening the nearer surface across the edge. A plane is only replaced
+//! by one the images agree with better. Pixels the sweep left without a
+//! plane stay so.
 //!
 //! Shifting a pixel's own plane by ±0.2 % in depth as well (a fifth of a
 //! sweep step) moved the benchmark's accuracy by 0.005 % (dog 0.247 →
@@ -51,9 +54,8 @@ pub(crate) struct Reference<'a> {
     pub width: usize,
     /// See `x0`.
     pub height: usize,
-    /// The window mean of the reference's luminance, per crop pixel.
-    pub mean: &'a [f32],
-    /// The window standard deviation, per crop pixel.
+    /// The plain window's standard deviation of the reference's luminance,
+    /// per crop pixel (the texture the sweep saw).
     pub std: &'a [f32],
 }
 
@@ -70,6 +72,16 @@ pub(crate) fn refine(
     scores: &mut [f32],
 ) {
     let (w, h) = (reference.width, reference.height);
+    let matcher = Matcher { reference, support: Support::new(reference, params), warps, params };
+    let mut scratch = Scratch::new(warps.len(), params.best_of);
+    // The sweep scored with a plain window (and before the parabola's
+    // sub-plane shift): candidates compete against each pixel's own plane
+    // scored as they are.
+    for index in 0..w * h {
+        if let Some(own) = planes[index] {
+            scores[index] = plane_score(&matcher, index % w, index / w, &own, &mut scratch);
+        }
+    }
     let mut candidates: Vec<Vector3<f64>> = Vec::with_capacity(3);
     for pass in 0..params.refine_passes {
         let forward = pass % 2 == 0;
@@ -101,13 +113,13 @@ pub(crate) fn refine(
                     candidates.extend(planes[by * w + x]);
                 }
                 candidates.extend(fitted_plane(reference, planes, x, y, &own));
-                for &m in &candidates {
+                for (i, &m) in candidates.iter().enumerate() {
                     // Propagation copies planes: a neighbour's is often the
-                    // pixel's own, already scored.
-                    if planes[index] == Some(m) {
+                    // pixel's own, or the other neighbour's, already scored.
+                    if planes[index] == Some(m) || candidates[..i].contains(&m) {
                         continue;
                     }
-                    let score = plane_score(reference, warps, params, x, y, &m);
+                    let score = plane_score(&matcher, x, y, &m, &mut scratch);
                     if score > scores[index] {
                         scores[index] = score;
                         planes[index] = Some(m);
@@ -160,10 +172,116 @@ fn fitted_plane(
     (at_pixel > 0.0).then(|| fitted * (own_inverse / at_pixel))
 }
 
-/// The sweep's cost for plane `m` at crop pixel `(x, y)`: the mean NCC of
-/// the best `best_of` neighbours over the window, `-∞` where fewer than
-/// that see the whole window.
-fn plane_score(reference: &Reference, warps: &[Warp], params: &MvsParams, x: usize, y: usize, m: &Vector3<f64>) -> f32 {
+/// The support weights of every crop pixel's window and the reference's
+/// weighted statistics over it: a window pixel counts by how like the
+/// centre it is in luminance and how near (a bilateral weight, as COLMAP's
+/// and ACMM's PatchMatch use), so a window straddling a depth edge is
+/// matched mostly by the side its centre is on.
+struct Support {
+    /// Per crop pixel, its window's weights (row-major, `window_px²`),
+    /// normalised to sum to 1.
+    weights: Vec<f32>,
+    /// The weighted mean of the reference's luminance, per crop pixel.
+    mean: Vec<f32>,
+    /// The weighted standard deviation, per crop pixel.
+    std: Vec<f32>,
+}
+
+/// The fewest pixels' worth of weight a window keeps: where the centre's
+/// side of an edge is narrower (a lattice member 1–3 px wide), the
+/// luminance σ is doubled until it has this many, so the window still
+/// holds enough to correlate. Kish's effective count `(Σw)² / Σw²`; a plain
+/// 5 × 5 window with the spatial weights counts 23. On the tower at
+/// 240 × 180 (36 views) σ 0.05 alone kept recall 0.741 against the plain
+/// window's 0.899; with 12 at least, 0.838 (accuracy 0.268 against
+/// 0.382 %), and at 320 × 240 F 0.991 against 0.988 without it.
+const MIN_SUPPORT_PX: f32 = 12.0;
+
+impl Support {
+    /// The weights and weighted statistics of every crop pixel's window.
+    fn new(reference: &Reference, params: &MvsParams) -> Support {
+        let (w, h) = (reference.width, reference.height);
+        let r = params.window_radius as isize;
+        let window = params.window_px().pow(2);
+        let full_w = reference.view.camera.width_px as usize;
+        let gray = |x: usize, y: usize| reference.view.gray[(reference.y0 + y) * full_w + reference.x0 + x];
+        let spatial = 0.5 / (r.max(1) as f32).powi(2);
+        let mut support = Support { weights: vec![0.0; w * h * window], mean: vec![0.0; w * h], std: vec![0.0; w * h] };
+        for y in 0..h {
+            for x in 0..w {
+                let index = y * w + x;
+                let centre = gray(x, y);
+                let weights = &mut support.weights[index * window..(index + 1) * window];
+                let mut sigma = params.support_sigma;
+                let (sum_w, sum_i, sum_ii) = loop {
+                    let luminance = 0.5 / (sigma * sigma);
+                    let (mut sum_w, mut sum_i, mut sum_ii, mut sum_ww) = (0.0f32, 0.0f32, 0.0f32, 0.0f32);
+                    let mut k = 0;
+                    for dy in -r..=r {
+                        let wy = (y as isize + dy).clamp(0, h as isize - 1) as usize;
+                        for dx in -r..=r {
+                            let wx = (x as isize + dx).clamp(0, w as isize - 1) as usize;
+                            let i = gray(wx, wy);
+                            let difference = i - centre;
+                            let weight = if sigma.is_finite() {
+                                (-(((dx * dx + dy * dy) as f32) * spatial) - difference * difference * luminance).exp()
+                            } else {
+                                1.0
+                            };
+                            weights[k] = weight;
+                            sum_w += weight;
+                            sum_ww += weight * weight;
+                            sum_i += weight * i;
+                            sum_ii += weight * i * i;
+                            k += 1;
+                        }
+                    }
+                    // Kish's effective count of the weighted pixels.
+                    if !sigma.is_finite() || sum_w * sum_w >= MIN_SUPPORT_PX * sum_ww {
+                        break (sum_w, sum_i, sum_ii);
+                    }
+                    sigma = if sigma > 1.0 { f32::INFINITY } else { 2.0 * sigma };
+                };
+                weights.iter_mut().for_each(|v| *v /= sum_w);
+                let mean = sum_i / sum_w;
+                support.mean[index] = mean;
+                support.std[index] = (sum_ii / sum_w - mean * mean).max(0.0).sqrt();
+            }
+        }
+        support
+    }
+}
+
+/// What [`plane_score`] matches with.
+struct Matcher<'a> {
+    reference: &'a Reference<'a>,
+    support: Support,
+    warps: &'a [Warp<'a>],
+    params: &'a MvsParams,
+}
+
+/// Per-call buffers of [`plane_score`], kept across calls.
+struct Scratch {
+    /// The neighbours' NCC.
+    ncc: Vec<f32>,
+    /// The best `best_of` of them.
+    top: Vec<f32>,
+}
+
+impl Scratch {
+    fn new(neighbours: usize, best_of: usize) -> Scratch {
+        Scratch {
+            ncc: Vec::with_capacity(neighbours),
+            top: vec![f32::NEG_INFINITY; best_of.clamp(1, neighbours.max(1))],
+        }
+    }
+}
+
+/// The cost of plane `m` at crop pixel `(x, y)`: the mean of the best
+/// `best_of` neighbours' support-weighted NCC over the window, `-∞` where
+/// fewer than that see the whole window.
+fn plane_score(matcher: &Matcher, x: usize, y: usize, m: &Vector3<f64>, scratch: &mut Scratch) -> f32 {
+    let Matcher { reference, support, warps, params } = matcher;
     let r = params.window_radius as isize;
     let (w, h) = (reference.width as isize, reference.height as isize);
     let index = y * reference.width + x;
@@ -173,11 +291,12 @@ fn plane_score(reference: &Reference, warps: &[Warp], params: &MvsParams, x: usi
         return f32::NEG_INFINITY;
     }
     let full_w = reference.view.camera.width_px as usize;
-    let window = params.window_px().pow(2) as f32;
+    let window = params.window_px().pow(2);
+    let weights = &support.weights[index * window..(index + 1) * window];
     let margin = params.window_px() as f32;
-    let (mean_i, std_i) = (reference.mean[index], reference.std[index]);
-    let mut ncc = Vec::with_capacity(warps.len());
-    for warp in warps {
+    let (mean_i, std_i) = (support.mean[index], support.std[index]);
+    scratch.ncc.clear();
+    for warp in warps.iter() {
         let neighbour = warp.view;
         let (nw, nh) = (neighbour.camera.width_px as usize, neighbour.camera.height_px as usize);
         let homography = warp.a + warp.b * m.transpose();
@@ -190,30 +309,35 @@ fn plane_score(reference: &Reference, warps: &[Warp], params: &MvsParams, x: usi
             continue;
         }
         let (mut sum_j, mut sum_jj, mut sum_ij) = (0.0f32, 0.0f32, 0.0f32);
-        let step = homography.column(0).into_owned();
+        // Along a row in single precision, as the sweep warps.
+        let step: Vector3<f32> = homography.column(0).into_owned().cast();
+        let mut k = 0;
         for dy in -r..=r {
             // Edges clamped, as the sweep's box sums are.
             let wy = (y as isize + dy).clamp(0, h - 1) as usize;
-            let row = homography * Vector3::new(reference.x0 as f64 + 0.5, (reference.y0 + wy) as f64 + 0.5, 1.0);
+            let row: Vector3<f32> =
+                (homography * Vector3::new(reference.x0 as f64 + 0.5, (reference.y0 + wy) as f64 + 0.5, 1.0)).cast();
             let reference_row = &reference.view.gray[(reference.y0 + wy) * full_w + reference.x0..];
             for dx in -r..=r {
                 let wx = (x as isize + dx).clamp(0, w - 1) as usize;
-                let q = row + step * wx as f64;
+                let q = row + step * wx as f32;
                 let value = if q.z > 1e-9 {
-                    bilinear(&neighbour.gray, nw, nh, (q.x / q.z - 0.5) as f32, (q.y / q.z - 0.5) as f32).unwrap_or(0.0)
+                    let inverse_z = 1.0 / q.z;
+                    bilinear(&neighbour.gray, nw, nh, q.x * inverse_z - 0.5, q.y * inverse_z - 0.5).unwrap_or(0.0)
                 } else {
                     0.0
                 };
-                let i = reference_row[wx];
-                sum_j += value;
-                sum_jj += value * value;
-                sum_ij += value * i;
+                let weighted = weights[k] * value;
+                sum_j += weighted;
+                sum_jj += weighted * value;
+                sum_ij += weighted * reference_row[wx];
+                k += 1;
             }
         }
-        ncc.extend(ncc_from_sums(sum_j, sum_jj, sum_ij, mean_i, std_i, window));
+        // The sums are weighted means already (the weights sum to 1).
+        scratch.ncc.extend(ncc_from_sums(sum_j, sum_jj, sum_ij, mean_i, std_i, 1.0));
     }
-    let mut top = vec![f32::NEG_INFINITY; params.best_of.clamp(1, warps.len().max(1))];
-    mean_of_best(ncc.into_iter(), &mut top)
+    mean_of_best(scratch.ncc.iter().copied(), &mut scratch.top)
 }
 
 #[cfg(test)]
@@ -223,6 +347,7 @@ mod tests {
     use super::super::bounds::Bounds;
     use super::super::input::{Pinhole, View};
     use super::super::mvs::{MvsParams, depth_map};
+    use super::{Reference, Support};
 
     /// The textured plane the views see: through `POINT` with normal
     /// `normal()`, slanted 55° from the reference view's axis.
@@ -314,5 +439,53 @@ mod tests {
         // Measured: 0.205 % → 0.024 % mean, 30 % → 99.6 % of the pixels within 0.1 %.
         assert!(mean(&refined) < 0.25 * mean(&swept), "{} against {}", mean(&refined), mean(&swept));
         assert!(within(&refined, 0.001) > 0.9, "{} within 0.1 %", within(&refined, 0.001));
+    }
+
+    #[test]
+    fn a_window_across_a_luminance_step_weighs_the_centres_side_and_a_plain_window_weighs_all_alike() {
+        // Left of column 160 dark, right of it bright, each with a faint ramp.
+        let mut reference = view(0.0);
+        reference.gray =
+            (0..240).flat_map(|_| 0..320).map(|x| if x < 160 { 0.2 } else { 0.8 } + 1e-4 * x as f32).collect();
+        let std = vec![0.1f32; 40 * 20];
+        let crop = Reference { view: &reference, x0: 140, y0: 100, width: 40, height: 20, std: &std };
+        let edge_aware = MvsParams::default();
+        let support = Support::new(&crop, &edge_aware);
+        // Crop pixel (19, 10) is image column 159, just left of the step: of
+        // its 5 × 5 window, columns 160 and 161 are across it.
+        let window = edge_aware.window_px().pow(2);
+        let index = 10 * 40 + 19;
+        let weights = &support.weights[index * window..(index + 1) * window];
+        let across: f32 = (0..window).filter(|k| k % 5 >= 3).map(|k| weights[k]).sum();
+        assert!((weights.iter().sum::<f32>() - 1.0).abs() < 1e-5);
+        assert!(across < 1e-6, "{across} of the weight across the step");
+        assert!((support.mean[index] - (0.2 + 1e-4 * 158.5)).abs() < 1e-3, "mean {}", support.mean[index]);
+
+        let plain = Support::new(&crop, &MvsParams { support_sigma: f32::INFINITY, ..edge_aware });
+        let weights = &plain.weights[index * window..(index + 1) * window];
+        assert!(weights.iter().all(|w| (w - 1.0 / 25.0).abs() < 1e-6));
+        // Two of the five columns are bright: the plain window's deviation spans the step.
+        assert!((plain.std[index] - 0.3 * (0.4f32 * 0.6).sqrt() * 2.0).abs() < 1e-3, "std {}", plain.std[index]);
+    }
+
+    #[test]
+    fn a_window_on_a_line_one_pixel_wide_widens_its_support_to_the_least_count_and_still_weighs_the_line_most() {
+        // Image column 160 bright, the rest dark: a member one pixel wide.
+        let mut reference = view(0.0);
+        reference.gray = (0..240).flat_map(|_| 0..320).map(|x| if x == 160 { 0.8 } else { 0.2 }).collect();
+        let std = vec![0.1f32; 40 * 20];
+        let crop = Reference { view: &reference, x0: 140, y0: 100, width: 40, height: 20, std: &std };
+        let params = MvsParams::default();
+        let support = Support::new(&crop, &params);
+        let window = params.window_px().pow(2);
+        let index = 10 * 40 + 20;
+        let weights = &support.weights[index * window..(index + 1) * window];
+        let effective = 1.0 / weights.iter().map(|w| w * w).sum::<f32>();
+        assert!(effective >= super::MIN_SUPPORT_PX - 1e-3, "{effective} effective pixels");
+        // Row by row, the line's pixel outweighs its dark neighbours.
+        for row in 0..5 {
+            let line = weights[row * 5 + 2];
+            assert!((0..5).filter(|&c| c != 2).all(|c| weights[row * 5 + c] < line), "row {row}: {weights:?}");
+        }
     }
 }
