@@ -81,8 +81,9 @@ impl Preset {
             // No slanted-plane refinement: the demo's tower and dog figures
             // (README) were measured without it, and the tower's point
             // precision sits on its target.
-            // Nor the lower texture floor, which the refinement's edge-aware
-            // windows keep from adding false surface.
+            // Nor the lower texture floor: without the refinement's
+            // edge-aware windows it added a false patch to the chair's demo
+            // (README).
             Preset::Fast => MvsParams {
                 depth_planes: 96,
                 window_radius: 2,
@@ -92,6 +93,7 @@ impl Preset {
                 ..base
             },
             Preset::Standard => base,
+            // The 48 ground planes it had before the standard went to 32.
             Preset::High => MvsParams { depth_planes: 160, ground_planes: 48, neighbours: 6, best_of: 3, ..base },
         }
     }

@@ -195,10 +195,10 @@ fn box_filter(input: &[f32], width: usize, height: usize, radius: usize, scratch
             sum += row[entering] - row[leaving];
         }
     }
-    // Vertically a row at a time, every column's running sum at once (in
-    // the same order of additions as one column at a time, so the sums
-    // are the same; the strided walk down each column cost a fifth of the
-    // sweep).
+    // Vertically a row at a time, every column's running sum at once, in
+    // the same order of additions as one column at a time (so the sums are
+    // the same): the strided walk down each column made the filter twice
+    // as slow (17 % of the tower benchmark's profile, 9 % row by row).
     let row = |y: isize| y.clamp(0, height as isize - 1) as usize * width;
     let first = &mut out[..width];
     first.iter_mut().for_each(|v| *v = 0.0);
