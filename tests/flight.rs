@@ -121,24 +121,25 @@ fn percentile(values: &mut [f64], p: f64) -> f64 {
 }
 
 /// Centre (m) and optical-axis (°) errors of every stored frame against
-/// the simulator's truth, and the centre errors less the navigation's GNSS
-/// bias at exposure (the agent's own share).
-fn pose_errors(dataset_dir: &Path, image_dir: &Path) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+/// the simulator's truth, the centre errors less the navigation's GNSS
+/// bias at exposure (the agent's own share), and that bias's size (m).
+fn pose_errors(dataset_dir: &Path, image_dir: &Path) -> (Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>) {
     let truth: TruthFile =
         serde_json::from_str(&std::fs::read_to_string(image_dir.join("truth.json")).unwrap()).unwrap();
     let dataset = Dataset::resume(dataset_dir, None).unwrap();
-    let (mut centre_m, mut axis_deg, mut own_m) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut centre_m, mut axis_deg, mut own_m, mut bias_m) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     for frame in dataset.frames() {
         let t = truth.frames.iter().find(|t| t.image_index == frame.image_index).unwrap();
         let error = Vector3::from(frame.position_enu_m) - Vector3::from(t.position_enu_m);
         centre_m.push(error.norm());
         own_m.push((error - Vector3::from(t.gnss_bias_enu_m)).norm());
+        bias_m.push(Vector3::from(t.gnss_bias_enu_m).norm());
         let [w, x, y, z] = frame.enu_from_camera_wxyz;
         let q = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, y, z));
         let forward = q * Vector3::z();
         axis_deg.push(forward.dot(&Vector3::from(t.forward_enu)).clamp(-1.0, 1.0).acos().to_degrees());
     }
-    (centre_m, axis_deg, own_m)
+    (centre_m, axis_deg, own_m, bias_m)
 }
 
 fn assert_complete(summary: &FlightSummary, plan: &MissionPlan, out: &Path) {
@@ -170,9 +171,13 @@ async fn the_sim_tower_mission_is_flown_end_to_end_with_every_capture_stored_and
     let dataset_dir = out.path().join("capture");
     let summary = fly(vehicle, fly_config(plan.clone(), &dataset_dir), None).await.unwrap();
     assert_complete(&summary, &plan, &dataset_dir);
-    let (mut centre_m, mut axis_deg, mut own_m) = pose_errors(&dataset_dir, &sim.image_dir);
-    let (c95, a95, own95) =
-        (percentile(&mut centre_m, 0.95), percentile(&mut axis_deg, 0.95), percentile(&mut own_m, 0.95));
+    let (mut centre_m, mut axis_deg, mut own_m, mut bias_m) = pose_errors(&dataset_dir, &sim.image_dir);
+    let (c95, a95, own95, bias95) = (
+        percentile(&mut centre_m, 0.95),
+        percentile(&mut axis_deg, 0.95),
+        percentile(&mut own_m, 0.95),
+        percentile(&mut bias_m, 0.95),
+    );
     let (c50, a50) = (percentile(&mut centre_m, 0.5), percentile(&mut axis_deg, 0.5));
     println!(
         "pose tags vs truth over {} frames: centre median {:.4} m p95 {c95:.4} m max {:.4} m; axis median {a50:.3}° p95 {a95:.3}° max {:.3}°",
@@ -190,13 +195,19 @@ async fn the_sim_tower_mission_is_flown_end_to_end_with_every_capture_stored_and
     // axis and 1.5 cm vertical, which the pose fit over ±0.25 s of
     // telemetry averages to a third, and a bias wandering by 1 cm per axis
     // over a minute, which no fit can see (its 3-D size alone reaches
-    // 2.8 cm at the 95th percentile of a draw). So the agent's own share
+    // 2.8 cm at the 95th percentile of the walk, and one flight's frames
+    // sample a few minutes of it: 4.2 cm in one run). So the agent's own share
     // (the tag against the truth plus that bias) is held tight, and the
-    // whole error only to what the bias allows. Measured p95: 1.1 cm less
-    // the bias (as a third of the noise predicts), 2.3–3.2 cm in all
-    // (3.7–4.0 cm when the two neighbouring samples were interpolated).
+    // whole error to what this run's bias allows beside it. The bias is
+    // drawn with the wall clock's steps, so its size changes from run to
+    // run with the machine's load: a fixed bound on the whole error (it was
+    // 4.5 cm) failed in an unlucky draw (4.56 cm, with the agent's share
+    // in bounds). Measured p95: 1.1 cm less the bias (as a third of the
+    // noise predicts), 2.3–3.2 cm in all (3.7–4.0 cm when the two
+    // neighbouring samples were interpolated).
+    println!("GNSS bias p95 {bias95:.4} m");
     assert!(own95 <= 0.015, "centre error less the GNSS bias p95 {own95} m");
-    assert!(c95 <= 0.045, "centre error p95 {c95} m");
+    assert!(c95 <= bias95 + 0.015, "centre error p95 {c95} m against a GNSS bias of p95 {bias95} m");
     assert!(a95 <= 0.3, "axis error p95 {a95}°");
     // No frame is grossly wrong (a stale gimbal angle would be tens of degrees).
     assert!(*axis_deg.last().unwrap() <= 1.0, "axis error max {}°", axis_deg.last().unwrap());
