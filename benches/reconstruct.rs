@@ -6,12 +6,13 @@
 //!
 //! `cargo bench --bench reconstruct [-- --backend mvs|field|hybrid|both|all --views N --width W --height H
 //! --scenes tower,dog,chair] [--neighbours N --planes N --best-of N --ground-planes N --refine N
-//! --min-texture T --support-sigma S]` (these override the standard preset's plane sweep;
+//! --min-texture T --min-score S --support-sigma S]` (these override the standard preset's plane sweep;
 //! `--ground-planes 0` sweeps fronto-parallel planes only, `--refine 0` leaves the slanted-plane
 //! refinement out, `--support-sigma inf` gives it a plain window)
 //! [--points N --iterations A,B,C | --stages F:N,F:N,…]` (the
-//! field's final lattice and its stages' steps, or the stages themselves) [--keep DIR] (the field's
-//! outputs, its cloud and the held-out frames, per scene). The field's PSNR is on the held-out tenth of the views.
+//! field's final lattice and its stages' steps, or the stages themselves) [--keep DIR] (per scene: the
+//! cloud, `missed.ply` with the truth samples farther than 1 % from it, and the field's outputs
+//! and held-out frames). The field's PSNR is on the held-out tenth of the views.
 //!
 //! Figures are wall-clock on this machine, printed, not asserted; peak
 //! memory is the process's high-water mark after each scene.
@@ -22,6 +23,53 @@ use twinspect::cloud::Aabb;
 use twinspect::reconstruct::field::{FieldParams, reconstruct_field};
 use twinspect::reconstruct::{self, BoundsSource, Preset, ReconstructOptions, Reconstruction, evaluate};
 use twinspect_sim::world::{CameraIntrinsics, Scene, Variant, synthetic};
+
+/// The flags this bench reads, each followed by its value.
+const FLAGS: [&str; 20] = [
+    "--backend",
+    "--best-of",
+    "--ground-planes",
+    "--height",
+    "--initial-alpha",
+    "--iterations",
+    "--keep",
+    "--min-alpha",
+    "--min-score",
+    "--min-texture",
+    "--neighbours",
+    "--planes",
+    "--points",
+    "--refine",
+    "--scenes",
+    "--stages",
+    "--support-sigma",
+    "--tv",
+    "--views",
+    "--width",
+];
+
+/// An error for an argument that is not one of [`FLAGS`] with its value
+/// (`--bench`, which cargo passes, aside): a mistyped flag would otherwise
+/// run the whole bench with the preset's settings.
+fn check_arguments() -> Result<(), String> {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let mut i = 0;
+    while i < args.len() {
+        match args[i].as_str() {
+            "--bench" => i += 1,
+            flag if FLAGS.contains(&flag) && i + 1 < args.len() => i += 2,
+            flag if FLAGS.contains(&flag) => return Err(format!("{flag}: expected a value after it")),
+            other => {
+                return Err(format!(
+                    "{other}: not an argument of this bench (the doc at the top of benches/reconstruct.rs \
+                     says what each does): {}",
+                    FLAGS.join(" ")
+                ));
+            }
+        }
+    }
+    Ok(())
+}
 
 fn argument(name: &str) -> Option<String> {
     let args: Vec<String> = std::env::args().collect();
@@ -42,6 +90,7 @@ fn main() -> Result<(), Box<dyn Error>> {
         .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
         .with_writer(std::io::stderr)
         .init();
+    check_arguments()?;
     let views: usize = argument("--views").map_or(Ok(100), |v| v.parse())?;
     let width: u32 = argument("--width").map_or(Ok(320), |v| v.parse())?;
     let height: u32 = argument("--height").map_or(Ok(240), |v| v.parse())?;
@@ -91,6 +140,9 @@ fn main() -> Result<(), Box<dyn Error>> {
         if let Some(t) = argument("--min-texture") {
             options.mvs.min_texture = t.parse()?;
         }
+        if let Some(s) = argument("--min-score") {
+            options.mvs.min_score = s.parse()?;
+        }
         if let Some(s) = argument("--support-sigma") {
             // "inf" for a plain window.
             options.mvs.support_sigma = s.parse()?;
@@ -133,7 +185,6 @@ fn main() -> Result<(), Box<dyn Error>> {
             if let Some(keep) = argument("--keep") {
                 let keep = std::path::Path::new(&keep).join(name);
                 twinspect::reconstruct::field::output::write(&keep, &field)?;
-                twinspect::cloud::ply::write(&keep.join("cloud.ply"), &field.reconstruction.cloud)?;
                 // The held-out frames themselves, beside their renders.
                 std::fs::create_dir_all(keep.join("truth"))?;
                 for heldout in &field.heldout {
@@ -154,6 +205,16 @@ fn main() -> Result<(), Box<dyn Error>> {
         // The truth's bounding box, as the issue measures against.
         let diagonal_m = (max - min).norm();
         let score = evaluate::score(&result.cloud.positions, &truth, 0.01 * diagonal_m)?;
+        if let Some(keep) = argument("--keep") {
+            // The cloud, and the truth samples it missed (recall's losses).
+            let keep = std::path::Path::new(&keep).join(name);
+            std::fs::create_dir_all(&keep)?;
+            twinspect::cloud::ply::write(&keep.join("cloud.ply"), &result.cloud)?;
+            let index = twinspect::cloud::SpatialIndex::new(&result.cloud.positions)?;
+            let missed: Vec<_> =
+                truth.iter().filter(|p| index.nearest_within(p, 0.01 * diagonal_m).is_none()).copied().collect();
+            twinspect::cloud::ply::write(&keep.join("missed.ply"), &twinspect::cloud::PointCloud::new(missed))?;
+        }
         println!(
             "| {name} | {backend} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {} | {:.1} | {:.1} | {:.1} | {:.1} | {:.0} |",
             result.cloud.len(),
