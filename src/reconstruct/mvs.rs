@@ -217,6 +217,14 @@ fn box_filter(input: &[f32], width: usize, height: usize, radius: usize, scratch
     }
 }
 
+/// True when a matching window warped to centre `(x, y)` (index
+/// coordinates) of a `width` × `height` neighbour lies whole in it: the
+/// centre is at least a window's side `window_px` inside every edge
+/// (neighbours see the surface at a similar scale, at most ~2×).
+pub(crate) fn window_inside(x: f32, y: f32, width: usize, height: usize, window_px: f32) -> bool {
+    x >= window_px && y >= window_px && x <= width as f32 - 1.0 - window_px && y <= height as f32 - 1.0 - window_px
+}
+
 /// Bilinear sample at `(x, y)` in index coordinates (pixel centres at
 /// integers); `None` outside the image.
 pub(crate) fn bilinear(image: &[f32], width: usize, height: usize, x: f32, y: f32) -> Option<f32> {
@@ -247,11 +255,12 @@ pub(crate) fn ncc_from_sums(sum_j: f32, sum_jj: f32, sum_ij: f32, mean_i: f32, s
 pub(crate) fn mean_of_best(scores: impl Iterator<Item = f32>, top: &mut [f32]) -> f32 {
     top.iter_mut().for_each(|t| *t = f32::NEG_INFINITY);
     for mut v in scores {
-        // Insertion into the descending top list.
+        // Insertion into the descending top list as a max and a min rather
+        // than a compare and swap: no branch on the scores in the sweep's
+        // per-pixel loop (the same result, as scores are never NaN:
+        // `ncc_from_sums` gives `None` instead).
         for t in top.iter_mut() {
-            if v > *t {
-                std::mem::swap(&mut v, t);
-            }
+            (*t, v) = (t.max(v), t.min(v));
         }
     }
     match top.last() {
@@ -317,9 +326,8 @@ pub fn depth_map(views: &[View], r: usize, bounds: &Bounds, params: &MvsParams) 
     let (mut j, mut jj, mut ij) = (vec![0.0f32; pixels], vec![0.0f32; pixels], vec![0.0f32; pixels]);
     let mut inside = vec![false; pixels];
     let (mut sum_j, mut sum_jj, mut sum_ij) = (Vec::new(), Vec::new(), Vec::new());
-    // A window is whole in the neighbour when its warped centre is this far
-    // inside (neighbours see the surface at a similar scale, at most ~2×).
     let margin = params.window_px() as f32;
+    let mut top = vec![f32::NEG_INFINITY; params.best_of.clamp(1, neighbours.len())];
     for k in 0..total_planes {
         let (family, step_k) = (&families[sweep[k].0], sweep[k].1);
         // The plane's inverse depth at pixel x is m · x: the homography is
@@ -348,10 +356,7 @@ pub fn depth_map(views: &[View], r: usize, bounds: &Bounds, params: &MvsParams) 
                     } else {
                         (-1e9, -1e9)
                     };
-                    inside[index] = sx >= margin
-                        && sy >= margin
-                        && sx <= nw as f32 - 1.0 - margin
-                        && sy <= nh as f32 - 1.0 - margin;
+                    inside[index] = window_inside(sx, sy, nw, nh, margin);
                     let value = bilinear(&neighbour.gray, nw, nh, sx, sy).unwrap_or(0.0);
                     j[index] = value;
                     jj[index] = value * value;
@@ -371,8 +376,6 @@ pub fn depth_map(views: &[View], r: usize, bounds: &Bounds, params: &MvsParams) 
                 };
             }
         }
-        let best_of = params.best_of.clamp(1, neighbours.len());
-        let mut top = vec![f32::NEG_INFINITY; best_of];
         for (index, slot) in current.iter_mut().enumerate() {
             *slot = mean_of_best(scores.iter().map(|s| s[index]), &mut top);
         }

@@ -28,7 +28,7 @@
 use nalgebra::{Matrix3, Vector3};
 
 use super::input::View;
-use super::mvs::{MvsParams, bilinear, mean_of_best, ncc_from_sums};
+use super::mvs::{MvsParams, bilinear, mean_of_best, ncc_from_sums, window_inside};
 
 /// One neighbour's plane-homography terms: `H(m) = a + b mᵀ` maps a
 /// reference pixel onto the neighbour for the plane `m`.
@@ -305,7 +305,7 @@ fn plane_score(matcher: &Matcher, x: usize, y: usize, m: &Vector3<f64>, scratch:
             continue;
         }
         let (cx, cy) = ((q.x / q.z - 0.5) as f32, (q.y / q.z - 0.5) as f32);
-        if !(cx >= margin && cy >= margin && cx <= nw as f32 - 1.0 - margin && cy <= nh as f32 - 1.0 - margin) {
+        if !window_inside(cx, cy, nw, nh, margin) {
             continue;
         }
         let (mut sum_j, mut sum_jj, mut sum_ij) = (0.0f32, 0.0f32, 0.0f32);
@@ -441,14 +441,24 @@ mod tests {
         assert!(within(&refined, 0.001) > 0.9, "{} within 0.1 %", within(&refined, 0.001));
     }
 
+    /// A 320 × 240 reference view whose luminance depends on the column only.
+    fn by_column(luminance: impl Fn(usize) -> f32) -> View {
+        let mut reference = view(0.0);
+        reference.gray = (0..240).flat_map(|_| 0..320).map(luminance).collect();
+        reference
+    }
+
+    /// The 40 × 20 crop at image (140, 100), straddling column 160.
+    fn crop_at_the_centre<'a>(reference: &'a View, std: &'a [f32]) -> Reference<'a> {
+        Reference { view: reference, x0: 140, y0: 100, width: 40, height: 20, std }
+    }
+
     #[test]
     fn a_window_across_a_luminance_step_weighs_the_centres_side_and_a_plain_window_weighs_all_alike() {
         // Left of column 160 dark, right of it bright, each with a faint ramp.
-        let mut reference = view(0.0);
-        reference.gray =
-            (0..240).flat_map(|_| 0..320).map(|x| if x < 160 { 0.2 } else { 0.8 } + 1e-4 * x as f32).collect();
+        let reference = by_column(|x| if x < 160 { 0.2 } else { 0.8 } + 1e-4 * x as f32);
         let std = vec![0.1f32; 40 * 20];
-        let crop = Reference { view: &reference, x0: 140, y0: 100, width: 40, height: 20, std: &std };
+        let crop = crop_at_the_centre(&reference, &std);
         let edge_aware = MvsParams::default();
         let support = Support::new(&crop, &edge_aware);
         // Crop pixel (19, 10) is image column 159, just left of the step: of
@@ -471,10 +481,9 @@ mod tests {
     #[test]
     fn a_window_on_a_line_one_pixel_wide_widens_its_support_to_the_least_count_and_still_weighs_the_line_most() {
         // Image column 160 bright, the rest dark: a member one pixel wide.
-        let mut reference = view(0.0);
-        reference.gray = (0..240).flat_map(|_| 0..320).map(|x| if x == 160 { 0.8 } else { 0.2 }).collect();
+        let reference = by_column(|x| if x == 160 { 0.8 } else { 0.2 });
         let std = vec![0.1f32; 40 * 20];
-        let crop = Reference { view: &reference, x0: 140, y0: 100, width: 40, height: 20, std: &std };
+        let crop = crop_at_the_centre(&reference, &std);
         let params = MvsParams::default();
         let support = Support::new(&crop, &params);
         let window = params.window_px().pow(2);
