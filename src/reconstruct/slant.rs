@@ -441,38 +441,39 @@ mod tests {
         assert!(within(&refined, 0.001) > 0.9, "{} within 0.1 %", within(&refined, 0.001));
     }
 
-    /// A 320 × 240 reference view whose luminance depends on the column only.
-    fn by_column(luminance: impl Fn(usize) -> f32) -> View {
+    /// The support of the 40 × 20 crop at image (140, 100), straddling column
+    /// 160, of a 320 × 240 reference whose luminance depends on the column only.
+    fn support_by_column(luminance: impl Fn(usize) -> f32, params: &MvsParams) -> Support {
         let mut reference = view(0.0);
         reference.gray = (0..240).flat_map(|_| 0..320).map(luminance).collect();
-        reference
+        let std = vec![0.1f32; 40 * 20];
+        Support::new(&Reference { view: &reference, x0: 140, y0: 100, width: 40, height: 20, std: &std }, params)
     }
 
-    /// The 40 × 20 crop at image (140, 100), straddling column 160.
-    fn crop_at_the_centre<'a>(reference: &'a View, std: &'a [f32]) -> Reference<'a> {
-        Reference { view: reference, x0: 140, y0: 100, width: 40, height: 20, std }
+    /// Crop pixel `index`'s window weights.
+    fn weights_at<'a>(support: &'a Support, index: usize, params: &MvsParams) -> &'a [f32] {
+        let window = params.window_px().pow(2);
+        &support.weights[index * window..(index + 1) * window]
     }
 
     #[test]
     fn a_window_across_a_luminance_step_weighs_the_centres_side_and_a_plain_window_weighs_all_alike() {
         // Left of column 160 dark, right of it bright, each with a faint ramp.
-        let reference = by_column(|x| if x < 160 { 0.2 } else { 0.8 } + 1e-4 * x as f32);
-        let std = vec![0.1f32; 40 * 20];
-        let crop = crop_at_the_centre(&reference, &std);
+        let luminance = |x: usize| if x < 160 { 0.2 } else { 0.8 } + 1e-4 * x as f32;
         let edge_aware = MvsParams::default();
-        let support = Support::new(&crop, &edge_aware);
+        let support = support_by_column(luminance, &edge_aware);
         // Crop pixel (19, 10) is image column 159, just left of the step: of
         // its 5 × 5 window, columns 160 and 161 are across it.
-        let window = edge_aware.window_px().pow(2);
         let index = 10 * 40 + 19;
-        let weights = &support.weights[index * window..(index + 1) * window];
-        let across: f32 = (0..window).filter(|k| k % 5 >= 3).map(|k| weights[k]).sum();
+        let weights = weights_at(&support, index, &edge_aware);
+        let across: f32 = (0..weights.len()).filter(|k| k % 5 >= 3).map(|k| weights[k]).sum();
         assert!((weights.iter().sum::<f32>() - 1.0).abs() < 1e-5);
         assert!(across < 1e-6, "{across} of the weight across the step");
         assert!((support.mean[index] - (0.2 + 1e-4 * 158.5)).abs() < 1e-3, "mean {}", support.mean[index]);
 
-        let plain = Support::new(&crop, &MvsParams { support_sigma: f32::INFINITY, ..edge_aware });
-        let weights = &plain.weights[index * window..(index + 1) * window];
+        let plain_params = MvsParams { support_sigma: f32::INFINITY, ..edge_aware };
+        let plain = support_by_column(luminance, &plain_params);
+        let weights = weights_at(&plain, index, &plain_params);
         assert!(weights.iter().all(|w| (w - 1.0 / 25.0).abs() < 1e-6));
         // Two of the five columns are bright: the plain window's deviation spans the step.
         assert!((plain.std[index] - 0.3 * (0.4f32 * 0.6).sqrt() * 2.0).abs() < 1e-3, "std {}", plain.std[index]);
@@ -481,14 +482,9 @@ mod tests {
     #[test]
     fn a_window_on_a_line_one_pixel_wide_widens_its_support_to_the_least_count_and_still_weighs_the_line_most() {
         // Image column 160 bright, the rest dark: a member one pixel wide.
-        let reference = by_column(|x| if x == 160 { 0.8 } else { 0.2 });
-        let std = vec![0.1f32; 40 * 20];
-        let crop = crop_at_the_centre(&reference, &std);
         let params = MvsParams::default();
-        let support = Support::new(&crop, &params);
-        let window = params.window_px().pow(2);
-        let index = 10 * 40 + 20;
-        let weights = &support.weights[index * window..(index + 1) * window];
+        let support = support_by_column(|x| if x == 160 { 0.8 } else { 0.2 }, &params);
+        let weights = weights_at(&support, 10 * 40 + 20, &params);
         let effective = 1.0 / weights.iter().map(|w| w * w).sum::<f32>();
         assert!(effective >= super::MIN_SUPPORT_PX - 1e-3, "{effective} effective pixels");
         // Row by row, the line's pixel outweighs its dark neighbours.
