@@ -165,11 +165,12 @@ pub fn reconstruct_field(
     let started = Instant::now();
     let near_m = 2.0 * field.grid.lattice.voxel_m();
     progress.stage("held-out", heldout_views.len());
-    let identity = [1.0, 1.0, 1.0, 0.0, 0.0, 0.0];
+    // Their own exposure is unknown: the training views' mean stands for it.
+    let exposure = report.mean_exposure();
     let heldout: Vec<HeldOutView> = heldout_views
         .iter()
         .map(|(_, view)| {
-            let render = extract::render_view(&field, view, near_m, &identity);
+            let render = extract::render_view(&field, view, near_m, &exposure);
             progress.advance();
             HeldOutView {
                 file_path: view.file_path.clone(),

@@ -1,7 +1,8 @@
 //! What the `field` backend leaves beside the cloud, in a folder of its
 //! own: `checkpoint.bin` (the trained field), `heldout/*.png` (the held-out
 //! views as the field renders them) and `field.json` (the lattice, the
-//! training's losses, each held-out view's PSNR, the stage times). Every
+//! training's losses, each held-out view's PSNR and the exposure it was
+//! rendered with, the stage times). Every
 //! file is written atomically.
 
 use std::path::Path;
@@ -23,6 +24,8 @@ struct Summary<'a> {
     occupied_fraction: f64,
     views: usize,
     heldout_psnr_mean_db: Option<f64>,
+    /// The exposure (gain RGB, offset RGB) the held-out views were rendered with.
+    heldout_exposure: [f32; 6],
     heldout: Vec<HeldOutEntry>,
     times: super::StageTimes,
     heldout_s: f64,
@@ -89,6 +92,7 @@ pub fn write(dir: &Path, result: &FieldReconstruction) -> Result<(), OutputError
         occupied_fraction: result.train.occupied_fraction,
         views: result.reconstruction.views,
         heldout_psnr_mean_db: result.mean_psnr_db(),
+        heldout_exposure: result.train.mean_exposure(),
         heldout: entries,
         times: result.reconstruction.times,
         heldout_s: result.heldout_s,

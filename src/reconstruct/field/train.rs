@@ -104,6 +104,26 @@ pub struct TrainReport {
     pub exposure: Vec<[f32; 6]>,
 }
 
+impl TrainReport {
+    /// The mean learned exposure: the one a view whose own is unknown (a
+    /// held-out view) is rendered with, as nerfstudio's nerfacto renders
+    /// evaluation views with the average appearance embedding. Identity
+    /// when no view was trained.
+    pub fn mean_exposure(&self) -> [f32; 6] {
+        if self.exposure.is_empty() {
+            return IDENTITY_EXPOSURE;
+        }
+        let mut mean = [0f32; 6];
+        for e in &self.exposure {
+            (0..6).for_each(|c| mean[c] += e[c]);
+        }
+        mean.map(|m| m / self.exposure.len() as f32)
+    }
+}
+
+/// Gain 1 and offset 0 on every channel.
+pub const IDENTITY_EXPOSURE: [f32; 6] = [1.0, 1.0, 1.0, 0.0, 0.0, 0.0];
+
 /// The unit world direction through pixel (u, v) of `view`.
 pub fn pixel_direction(view: &View, world_from_camera: &Matrix3<f64>, u: f64, v: f64) -> Vector3<f64> {
     (world_from_camera * view.camera.ray(u, v)).normalize()
@@ -129,7 +149,7 @@ pub fn train(
     progress.stage("training", total);
     let shards_count = rayon::current_num_threads().clamp(1, 8);
     let mut rng = SplitMix64::new(params.seed);
-    let mut exposure = vec![[1.0f32, 1.0, 1.0, 0.0, 0.0, 0.0]; training.len()];
+    let mut exposure = vec![IDENTITY_EXPOSURE; training.len()];
     let mut field: Option<Field> = None;
     let mut background_adam = None;
     let mut exposure_adam = Adam::<6>::new(training.len(), [1e-3; 6]);
@@ -307,5 +327,20 @@ mod tests {
         assert_eq!(params.stages.iter().map(|s| s.1).collect::<Vec<_>>(), [1000, 3000, 6000]);
         params.scale_steps_to(10);
         assert_eq!(params.stages.iter().map(|s| s.1).collect::<Vec<_>>(), [MIN_FIRST_STAGE_STEPS, 3, 6]);
+    }
+
+    #[test]
+    fn the_mean_exposure_averages_the_views_gains_and_offsets_and_is_the_identity_without_views() {
+        let report = |exposure: Vec<[f32; 6]>| TrainReport {
+            iterations: 0,
+            stage_mse: Vec::new(),
+            samples_per_ray: Vec::new(),
+            occupied_fraction: 0.0,
+            exposure,
+        };
+        assert_eq!(report(Vec::new()).mean_exposure(), IDENTITY_EXPOSURE);
+        let mean = report(vec![IDENTITY_EXPOSURE, [1.2, 1.1, 0.9, 0.04, -0.02, 0.0]]).mean_exposure();
+        let expected = [1.1, 1.05, 0.95, 0.02, -0.01, 0.0];
+        assert!(mean.iter().zip(expected).all(|(m, e)| (m - e).abs() < 1e-6), "{mean:?}");
     }
 }
