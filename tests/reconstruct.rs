@@ -234,7 +234,7 @@ fn the_radiance_field_renders_held_out_views_and_its_points_lie_on_the_truth() {
     assert!(cloud.normals.is_some() && cloud.colors.is_some());
     // Bounds under what this small schedule gives; the targets are
     // measured at 320 × 240 with the standard preset by benches/reconstruct.rs.
-    // (This capture gives 25.0 dB, accuracy 0.41 %, F 0.91.)
+    // (This capture gives 25.9 dB, accuracy 0.41 %, F 0.91.)
     assert!(psnr >= 23.0, "held-out PSNR {psnr:.2} dB");
     assert!(score.accuracy_mean_m <= 0.01 * diagonal_m && score.f_score >= 0.8, "{score:?}");
     let later_stage_is_better = result.train.stage_mse[1] < result.train.stage_mse[0];
@@ -246,6 +246,11 @@ fn the_radiance_field_renders_held_out_views_and_its_points_lie_on_the_truth() {
     assert_eq!(field::checkpoint::read(&out.join("checkpoint.bin")).unwrap(), result.field);
     let summary: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("field.json")).unwrap()).unwrap();
     assert!((summary["heldout_psnr_mean_db"].as_f64().unwrap() - psnr).abs() < 1e-9);
+    // The held-out views' exposure is the training views' mean, and is written down.
+    let written: Vec<f64> =
+        summary["heldout_exposure"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+    let mean = result.train.mean_exposure();
+    assert!(written.len() == 6 && written.iter().zip(mean).all(|(w, m)| (w - f64::from(m)).abs() < 1e-6));
     for entry in summary["heldout"].as_array().unwrap() {
         let png = image::open(out.join(entry["png"].as_str().unwrap())).unwrap();
         assert_eq!((png.width(), png.height()), (160, 120));
@@ -284,10 +289,12 @@ fn the_hybrid_field_starts_from_stereo_and_its_cloud_meets_the_field_tests_bound
     assert!(result.reconstruction.times.prior_s > 0.0, "the stereo prior ran");
     assert_eq!(result.train.iterations, 400);
     // Half the plain field test's 800 steps, its cloud within that test's bounds. At this
-    // size the hybrid is the weaker of the two (this capture gives 22.6 dB, accuracy 0.61 %,
-    // F 0.83, against the field's 25.0 dB, 0.41 %, 0.91); at the benchmark's 320 × 240 it
-    // is the more accurate one (benches/reconstruct.rs, the README's table).
-    assert!(psnr >= 22.0, "held-out PSNR {psnr:.2} dB");
+    // size the hybrid's cloud is the weaker of the two (this capture gives 26.4 dB, accuracy
+    // 0.61 %, F 0.83, against the field's 25.9 dB, 0.41 %, 0.91); at the benchmark's
+    // 320 × 240 it is the more accurate one (benches/reconstruct.rs, the README's table).
+    // Rendered with the identity exposure instead of the training views' mean, its
+    // held-out views gave 22.6 dB.
+    assert!(psnr >= 25.0, "held-out PSNR {psnr:.2} dB");
     assert!(score.accuracy_mean_m <= 0.01 * diagonal_m && score.f_score >= 0.8, "{score:?}");
     assert!(cloud.positions.iter().all(|p| bounds.contains(p)), "points outside the volume");
 }
